@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections import deque
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from enum import Enum
@@ -92,6 +93,32 @@ def advance_along(path: Sequence[Point], pos: Point, dist: float) -> Point:
     return cur
 
 
+class Motion:
+    """Velocity of a moving point from its samples over the last `window_s`.
+
+    In units of the sampling clock, so a sped-up vehicle's evaluation
+    position moves at its simulated speed times the speed-up, which is what
+    a neighbour carrying our beacon forward on its own clock needs.
+    """
+
+    def __init__(self, window_s: float = 1.0) -> None:
+        self.window_s = window_s
+        self._samples: deque[tuple[float, Point]] = deque()
+
+    def add(self, now: float, p: Point) -> None:
+        self._samples.append((now, p))
+        while len(self._samples) > 2 and now - self._samples[1][0] >= self.window_s:
+            self._samples.popleft()
+
+    def velocity(self) -> Point:
+        if len(self._samples) < 2:
+            return (0.0, 0.0)
+        (t0, (x0, y0)), (t1, (x1, y1)) = self._samples[0], self._samples[-1]
+        if t1 - t0 < self.window_s / 4:  # too short a baseline: noise, not motion
+            return (0.0, 0.0)
+        return ((x1 - x0) / (t1 - t0), (y1 - y0) / (t1 - t0))
+
+
 class VehicleController:
     """The flight side of one bridge; see the module docstring."""
 
@@ -121,6 +148,7 @@ class VehicleController:
         self._reported_fault: tuple[str | None, int] | None = None
         self._old_path: list[Point] = []  # restored when a new upload fails
         self._old_last_item = -1
+        self._motion = Motion()
 
     # -- what the protocol sees -----------------------------------------------
 
@@ -143,7 +171,9 @@ class VehicleController:
         if a.fault_type is None and math.isinf(rng):
             rng = self.scenario.params.healthy_range_m
         task = self.task if self.phase is not Flight.EXITED else None
-        return OwnState(self.predicted(now), task, a.fault_type, a.level, rng)
+        return OwnState(
+            self.predicted(now), task, a.fault_type, a.level, rng, self._motion.velocity()
+        )
 
     # -- inputs from the host -----------------------------------------------
 
@@ -160,6 +190,7 @@ class VehicleController:
 
     def tick(self, now: float) -> None:
         self._watch_fault(now)
+        self._motion.add(now, self.predicted(now))
         # One transfer per vehicle at a time: an allocation that arrives while
         # a mission is still going up (or being started) waits for it.
         busy = self.phase in (Flight.UPLOAD, Flight.START, Flight.UPLOAD_NEW, Flight.RESTART)

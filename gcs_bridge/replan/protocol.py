@@ -7,9 +7,11 @@ are mesh messages and `Action`s for the vehicle (a new task and path, or exit).
 
 How agreement is reached (no central computer, no global view):
 
-1. BEACON (hop 0, every `beacon_period_s`): id, evaluation position, health,
-   task. Each agent's communication circle is the set of agents it hears
-   directly whose evaluation position is within R (or the scenario's links).
+1. BEACON (hop 0, every `beacon_period_s`): id, evaluation position and its
+   velocity, health, task. Each agent's communication circle is the set of
+   agents it hears directly whose evaluation position, carried forward from
+   their last beacon, is within R now and still `link_horizon_s` later (or
+   the scenario's links).
 2. REQUEST (relayed once): a UAV that cannot do its task sends its level, its
    circle (ids), position and task, twice for loss. Every agent that hears a
    request collects requests for `request_window_s`, then runs the same
@@ -77,6 +79,9 @@ class OwnState:
     fault_type: FaultType | None = None
     level: Level = Level.HEALTHY
     range_m: float = math.inf
+    # How fast the evaluation position moves, in metres per second of the
+    # agent's clock (not the vehicle's: a sped-up simulation moves faster).
+    velocity: Point = (0.0, 0.0)
 
 
 @dataclass(frozen=True)
@@ -97,6 +102,11 @@ class ProtocolConfig:
     member_timeout_s: float = 6.0  # member: give up a session after this
     retry_s: float = 0.25  # resend period of unanswered messages
     request_copies: int = 2  # a request is sent this many times, retry_s apart
+    # A neighbour counts in the circle only if it is within R now and still
+    # is `link_horizon_s` later (both carried forward at their velocities):
+    # a link that breaks before the session ends loses the member's join or
+    # estimates, and the subsystem then waits out a window without it.
+    link_horizon_s: float = 1.0
 
     def scaled(self, k: float) -> ProtocolConfig:
         """Every wait (not the beacon or check periods) times `k`: many agents
@@ -111,6 +121,7 @@ class ProtocolConfig:
             ack_window_s=k * self.ack_window_s,
             member_timeout_s=k * self.member_timeout_s,
             retry_s=k * self.retry_s,
+            link_horizon_s=k * self.link_horizon_s,
         )
 
 
@@ -149,6 +160,8 @@ class _Session:
     next_retry: float = math.inf
     requests: dict[int, dict[str, Any]] = field(default_factory=dict)  # centre -> request
     joins: dict[int, dict[str, Any]] = field(default_factory=dict)  # centre: uav -> state
+    early_joins: dict[int, dict[str, Any]] = field(default_factory=dict)  # heard in COLLECT
+    elsewhere: set[int] = field(default_factory=set)  # in another centre's roster
     expected: frozenset[int] = frozenset()
     roster: dict[str, Any] | None = None
     estimates: dict[int, dict[str, list[float]]] = field(default_factory=dict)
@@ -198,7 +211,8 @@ class ReplanApp:
         self.estimate = estimate
         self.config = config or ProtocolConfig()
         self.tasks: dict[int, Task] = {t.id: t for t in scenario.tasks}
-        self.neighbours: dict[int, tuple[Point, float]] = {}  # id -> (position, heard at)
+        # id -> (position, velocity, heard at), from the neighbour's last beacon
+        self.neighbours: dict[int, tuple[Point, Point, float]] = {}
         self.down: set[int] = set()
         self.session: _Session | None = None
         self.resolved: set[tuple[int, int]] = set()  # request ids already handled
@@ -296,25 +310,52 @@ class ReplanApp:
         }
 
     def _beacon(self, now: float) -> list[Outgoing]:
-        return [Outgoing(BEACON, _dump(self._state_dict(now)))]
+        vx, vy = self.own(now).velocity
+        return [Outgoing(BEACON, _dump({**self._state_dict(now), "vel": [vx, vy]}))]
 
     def _on_beacon(self, d: Delivery, body: dict[str, Any], now: float) -> list[Outgoing]:
         if d.envelope.hop == 0 and body["id"] == d.origin:
-            self.neighbours[d.origin] = ((float(body["pos"][0]), float(body["pos"][1])), now)
+            vel = body.get("vel") or (0.0, 0.0)
+            self.neighbours[d.origin] = (
+                (float(body["pos"][0]), float(body["pos"][1])),
+                (float(vel[0]), float(vel[1])),
+                now,
+            )
         return []
+
+    def neighbour_positions(self, now: float) -> dict[int, Point]:
+        """Neighbours heard within `neighbour_timeout_s`, carried forward to `now`.
+
+        A beacon is up to a period old, and a sped-up vehicle covers tens of
+        metres in that time: judged from the beacon's own position, a UAV
+        near R would be counted in a circle while the radio, which judges
+        the positions at transmission, no longer lets it hear the request.
+        """
+        out = {}
+        for i, ((x, y), (vx, vy), heard) in self.neighbours.items():
+            age = now - heard
+            if age <= self.config.neighbour_timeout_s:
+                out[i] = (x + vx * age, y + vy * age)
+        return out
 
     def circle(self, now: float) -> frozenset[int]:
         """UAVs in this agent's communication circle at the evaluation time."""
         links = self.scenario.links
         if links is not None:
             return frozenset(links.get(self.uav_id, frozenset()) - self.down)
-        mine = self.own(now).position
+        own = self.own(now)
+        (x, y), (vx, vy) = own.position, own.velocity
+        h = self.config.link_horizon_s
+        later = (x + vx * h, y + vy * h)
         r = self.scenario.comm_radius_m
-        return frozenset(
-            i
-            for i, (p, heard) in self.neighbours.items()
-            if now - heard <= self.config.neighbour_timeout_s and distance(p, mine) <= r
-        )
+        out = set()
+        for i, p in self.neighbour_positions(now).items():
+            if distance(p, own.position) > r:
+                continue
+            pvx, pvy = self.neighbours[i][1]
+            if distance((p[0] + pvx * h, p[1] + pvy * h), later) <= r:
+                out.add(i)
+        return frozenset(out)
 
     def _own_uav(self, now: float) -> Uav:
         return _uav_from(self._state_dict(now), self.scenario)
@@ -483,7 +524,7 @@ class ReplanApp:
                     circle[n] = circle[n] | {m}
         # Positions break ties between centres: neighbours' from beacons, the
         # centres' from their requests, ours from our own state.
-        positions: dict[int, Point] = {i: p for i, (p, _) in self.neighbours.items()}
+        positions = self.neighbour_positions(now)
         positions.update({c: (r["pos"][0], r["pos"][1]) for c, r in reqs.items()})
         positions[self.uav_id] = self.own(now).position
         if self.uav_id not in circle:
@@ -497,10 +538,13 @@ class ReplanApp:
             return []
         s.sid = (mine.centre, int(reqs[mine.centre]["rid"][1]))
         cfg = self.config
-        self.events.append(Event("subsystem_chosen", now, {"centre": mine.centre}))
+        self.events.append(
+            Event("subsystem_chosen", now, {"centre": mine.centre, "heard": sorted(reqs)})
+        )
         if mine.centre == self.uav_id:
             # Expect every UAV that the same rule, on our beacon table, puts here.
-            s.expected = frozenset(mine.members)
+            s.expected = frozenset(mine.members) - s.elsewhere
+            s.joins.update(s.early_joins)
             s.joins[self.uav_id] = self._state_dict(now)
             s.phase = Phase.GATHER
             s.deadline = now + cfg.join_window_s
@@ -519,10 +563,17 @@ class ReplanApp:
 
     def _on_join(self, d: Delivery, body: dict[str, Any], now: float) -> list[Outgoing]:
         s = self.session
-        if s is None or s.sid is None or s.sid[0] != self.uav_id:
-            return []
         state = body["state"]
-        if int(state["id"]) != d.origin:
+        if s is None or int(state["id"]) != d.origin:
+            return []
+        if s.phase is Phase.COLLECT:
+            # A member that divided before us: keep its join for when we have
+            # divided too (if we turn out to be its centre), instead of
+            # making it wait a retry period to send it again.
+            if self._my_request is not None and body["sid"] == self._my_request["rid"]:
+                s.early_joins[d.origin] = state
+            return []
+        if s.sid is None or s.sid[0] != self.uav_id:
             return []
         if tuple(body["sid"]) != s.sid:
             # It joined another centre: stop waiting for it (our guess of its
@@ -601,6 +652,8 @@ class ReplanApp:
     def _on_roster(self, d: Delivery, body: dict[str, Any], now: float) -> list[Outgoing]:
         s = self.session
         sid = (int(body["sid"][0]), int(body["sid"][1]))
+        if s is not None and s.sid != sid and sid[0] == d.origin:
+            return self._led_elsewhere(s, {sid[0], *map(int, body["members"])}, now)
         if s is None or s.sid != sid or sid[0] != d.origin or s.phase is not Phase.JOINED:
             return []
         if self.uav_id not in body["members"]:
@@ -613,6 +666,17 @@ class ReplanApp:
             Event("subsystem_formed", now, {"centre": sid[0], "members": body["members"]})
         )
         return [self._estimates_msg(s, now)]
+
+    def _led_elsewhere(self, s: _Session, uavs: set[int], now: float) -> list[Outgoing]:
+        """Another centre's roster or inputs: its centre and members will not
+        join us (they divided on requests we did not all hear), so do not
+        wait for them; a UAV that divided differently from us may be
+        expected by a centre it never heard."""
+        s.elsewhere |= uavs - {self.uav_id}
+        if s.phase is Phase.GATHER and s.expected & s.elsewhere:
+            s.expected = s.expected - s.elsewhere
+            return self._maybe_roster(s, now)
+        return []
 
     def _on_estimates(self, d: Delivery, body: dict[str, Any], now: float) -> list[Outgoing]:
         s = self.session
@@ -665,6 +729,8 @@ class ReplanApp:
         if sid[0] != d.origin:
             return []
         mine = [m for m in body["members"] if int(m["id"]) == self.uav_id]
+        if s is not None and s.sid != sid and not mine:
+            return self._led_elsewhere(s, {int(m["id"]) for m in body["members"]}, now)
         if s is not None and s.sid == sid and s.phase in (Phase.JOINED, Phase.ROSTERED) and mine:
             digest = self._apply_inputs(body, now)
             s.digest = digest

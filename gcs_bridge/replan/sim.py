@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
@@ -19,17 +19,26 @@ from gcs_bridge.mesh.bus import LinkScript, VirtualBus
 from gcs_bridge.mesh.core import GossipCore, MeshConfig, RelayMode, RelayPolicy
 from gcs_bridge.mesh.radio import OFF, DelayedRadio, LossyRadio, Radio, RangeRadio
 from gcs_bridge.replan.protocol import OwnState, ProtocolConfig, ReplanApp
-from planners.model import Scenario, Uav
+from planners.model import Point, Scenario, Uav
 from planners.pipeline import Estimator, apply_faults, scenario_estimator
 
 SIM_KEY = b"uav-replan simulation key 32 by."
 
 
-def own_states(scenario: Scenario, fault_at: float) -> dict[int, Callable[[float], OwnState]]:
+def moving(start: Point, velocity: Point) -> Callable[[float], Point]:
+    """Position at `now` of a UAV at `start` at time 0 flying at `velocity`."""
+    return lambda now: (start[0] + velocity[0] * now, start[1] + velocity[1] * now)
+
+
+def own_states(
+    scenario: Scenario, fault_at: float, velocities: Mapping[int, Point] | None = None
+) -> dict[int, Callable[[float], OwnState]]:
     """Each UAV's own state over time: healthy, then its faults.
 
     The earliest fault of the scenario strikes at `fault_at`; later ones keep
     their offsets (`at_s` differences), so a second fault can come mid-session.
+    A UAV with a velocity (metres per second of virtual time) is at its
+    scenario position at time 0 and flies straight on.
     """
     t0 = min((f.at_s for f in scenario.faults), default=0.0)
 
@@ -48,8 +57,18 @@ def own_states(scenario: Scenario, fault_at: float) -> dict[int, Callable[[float
             for k, f in enumerate(mine)
         ]
 
-        out[base.id] = _schedule(state(base), steps)
+        own = _schedule(state(base), steps)
+        v = (velocities or {}).get(base.id)
+        if v is not None and base.position is not None:
+            own = _moved(own, moving(base.position, v), v)
+        out[base.id] = own
     return out
+
+
+def _moved(
+    own: Callable[[float], OwnState], where: Callable[[float], Point], v: Point
+) -> Callable[[float], OwnState]:
+    return lambda now: replace(own(now), position=where(now), velocity=v)
 
 
 def _schedule(
@@ -102,15 +121,19 @@ def build_fleet(
     config: ProtocolConfig | None = None,
     link: LinkScript | None = None,
     peer_timeout_s: float = 3.0,
+    velocities: Mapping[int, Point] | None = None,
 ) -> Fleet:
-    """Agents for every UAV of the scenario, started; run with `Fleet.run`."""
+    """Agents for every UAV of the scenario, started; run with `Fleet.run`.
+
+    `velocities` (metres per second of virtual time) make UAVs fly straight
+    from their scenario positions at time 0; the radio follows them."""
     rng = np.random.default_rng(seed)
     mesh = MeshConfig(swarm="sim", key=SIM_KEY, relay=RelayPolicy(RelayMode.FLAG), max_skew_s=None)
     if link is None and scenario.links is not None:
         link = links_radio(scenario.links)
     bus = VirtualBus(link=link)
     estimate = estimator or scenario_estimator(scenario)
-    states = own_states(scenario, fault_at)
+    states = own_states(scenario, fault_at, velocities)
     apps: dict[int, MeshApp] = {}
     for u in scenario.uavs:
         radio: Radio = OFF
@@ -120,8 +143,8 @@ def build_fleet(
             radio = LossyRadio(loss, np.random.default_rng(rng.integers(2**63)), radio)
         if delay_s > 0:
             radio = DelayedRadio(delay_s, radio)
-        pos = u.position or (0.0, 0.0)
-        bus.join(GossipCore(mesh, u.id, (lambda p: lambda now: p)(pos), radio=radio))
+        where = moving(u.position or (0.0, 0.0), (velocities or {}).get(u.id, (0.0, 0.0)))
+        bus.join(GossipCore(mesh, u.id, where, radio=radio))
         apps[u.id] = ReplanApp(u.id, scenario, states[u.id], estimate, config)
     host = BusHost(bus, apps, peer_timeout_s=peer_timeout_s)
     host.start()

@@ -2,12 +2,16 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import replace
+
 import pytest
 
-from gcs_bridge.replan.protocol import allocate_inputs, digest_of
+from gcs_bridge.replan.protocol import OwnState, allocate_inputs, digest_of
 from gcs_bridge.replan.sim import Fleet, build_fleet
+from planners.model import Scenario
 from planners.pipeline import replan
-from planners.scenario import config_path, load_scenario
+from planners.scenario import config_path, load_scenario, parse_scenario
 
 FAULT_AT = 2.0
 
@@ -171,3 +175,117 @@ def test_second_fault_joins_the_collection_or_starts_a_new_epoch(
     assert last is not None and last["sid"] == sids[-1]
     assert next(m for m in last["members"] if m["id"] == 5)["fault"] == "NF"
     assert finals(fleet)[5] is None  # U5 exits
+
+
+def _crossing_scenario() -> Scenario:
+    """U1 crashes at the origin; U2 is near, U3 is just inside R but leaving."""
+    return parse_scenario(
+        {
+            "name": "crossing",
+            "comm_radius_m": 500,
+            "uavs": [
+                {"id": 1, "position_m": [0, 0], "task": 1},
+                {"id": 2, "position_m": [300, 0], "task": 2},
+                {"id": 3, "position_m": [-250, 0], "task": 3},
+            ],
+            "tasks": [
+                {"id": 1, "position_m": [0, 800], "priority": "urgent"},
+                {"id": 2, "position_m": [300, 800], "priority": "general"},
+                {"id": 3, "position_m": [-1200, 0], "priority": "general"},
+            ],
+            "faults": [{"uav": 1, "type": "NF", "at_s": 0}],
+        }
+    )
+
+
+@pytest.mark.parametrize("beacon_velocity", [True, False])
+def test_a_link_about_to_break_is_left_out_of_the_circle(beacon_velocity: bool) -> None:
+    """U3 flies away from the crashed centre at 100 m per protocol second (a
+    sped-up simulation): it is within R of U1 when U1 asks, but not for long.
+
+    With velocities in the beacons U1 leaves U3 out of its circle, so the
+    subsystem forms at once and agrees on U1 and U2 alone. Without them (the
+    control: every beacon says "standing still") U1 counts U3, whose join
+    never arrives, and waits out the whole join window."""
+    sc = _crossing_scenario()
+    # U3 is at 250 + 100 t metres from U1. When U1 asks (t = 2.4) it is at
+    # 490 m and hears the request; its last beacon (t = 2.25) said 475 m; when
+    # it joins, after the request window, it is beyond 500 m and unheard.
+    fault_at = 2.4
+    velocities = {3: (-100.0, 0.0)}
+    fleet = build_fleet(sc, fault_at=fault_at, velocities=velocities)
+    if not beacon_velocity:
+        for app in fleet.apps.values():
+            app.own = _standing(app.own)
+    fleet.run(until=fault_at + 10.0)
+    assert_quiet(fleet)
+    centre = fleet.apps[1]
+    (req,) = [e for e in centre.events if e.name == "request_sent"]
+    formed = next(e for e in centre.events if e.name == "subsystem_formed")
+    cfg = centre.config
+    if beacon_velocity:
+        assert req.data["circle"] == [2]
+        assert formed.data["members"] == [1, 2]
+        assert formed.at < fault_at + cfg.collect_max_s  # no join window waited out
+    else:
+        assert req.data["circle"] == [2, 3]
+        assert formed.at >= req.at + cfg.request_window_s + cfg.join_window_s
+    assert finals(fleet)[2] == 1  # the urgent task of the crashed UAV is taken over
+
+
+def _standing(own: Callable[[float], OwnState]) -> Callable[[float], OwnState]:
+    return lambda now: replace(own(now), velocity=(0.0, 0.0))
+
+
+def test_a_join_heard_before_the_centre_divided_is_kept() -> None:
+    """The members divide first (the centre's process is slower: a longer
+    request window); their joins arrive while the centre is still collecting.
+    The centre keeps them and sends the roster the moment it divides."""
+    sc = _crossing_scenario()
+    fleet = build_fleet(sc, fault_at=2.0)
+    slow = fleet.apps[1]
+    slow.config = replace(slow.config, request_window_s=0.5)
+    fleet.run(until=12.0)
+    assert_quiet(fleet)
+    (req,) = [e for e in slow.events if e.name == "request_sent"]
+    formed = next(e for e in slow.events if e.name == "subsystem_formed")
+    assert formed.data["members"] == [1, 2, 3]
+    # without the early joins: the next resend, retry_s after a dropped join
+    assert formed.at - req.at == pytest.approx(0.5, abs=0.02)
+
+
+def test_a_centre_stops_waiting_for_a_uav_that_leads_its_own_subsystem() -> None:
+    """A one-way radio link: U1 hears U2 but U2 hears nobody. U1 (the larger
+    circle) expects to absorb U2; U2, with an empty circle and no request
+    heard, leads a subsystem of its own at once. Its roster (or inputs) tells
+    U1 not to wait for it."""
+    sc = parse_scenario(
+        {
+            "name": "one_way",
+            "comm_radius_m": 500,
+            "uavs": [
+                {"id": 1, "position_m": [0, 0], "task": 1},
+                {"id": 2, "position_m": [-400, 0], "task": 2},
+                {"id": 3, "position_m": [300, 0], "task": 3},
+                {"id": 4, "position_m": [0, 300], "task": 4},
+            ],
+            "tasks": [
+                {"id": t, "position_m": [100 * t, 900], "priority": "general"} for t in (1, 2, 3, 4)
+            ],
+            "faults": [{"uav": 1, "type": "NF", "at_s": 0}, {"uav": 2, "type": "NF", "at_s": 0}],
+        }
+    )
+    hears = {(1, 3), (1, 4), (3, 1), (4, 1), (2, 1)}  # (transmitter, receiver)
+
+    def radio(tx: int, rx: int, _t: object, _now: float) -> float | None:
+        return 0.0 if (tx, rx) in hears else None
+
+    fleet = build_fleet(sc, fault_at=2.0, link=radio)
+    fleet.run(until=12.0)
+    assert_quiet(fleet)
+    centre = fleet.apps[1]
+    chosen = next(e for e in centre.events if e.name == "subsystem_chosen")
+    assert chosen.data["centre"] == 1 and chosen.data["heard"] == [1, 2]
+    formed = next(e for e in centre.events if e.name == "subsystem_formed")
+    assert formed.data["members"] == [1, 3, 4]
+    assert formed.at < chosen.at + centre.config.join_window_s / 2
