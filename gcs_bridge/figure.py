@@ -69,7 +69,7 @@ def draw_field(sc: Scenario, state: RunState, snapshot: dict[str, Any], path: Pa
     ax.set_xlabel("x east (m)")
     ax.set_ylabel("y north (m)")
     ax.set_title(f"{sc.name}: flown tracks; subsystems at the fault (dashed: R)")
-    if len(state.uavs) <= 12:
+    if len(state.uavs) <= 12 and ax.get_legend_handles_labels()[0]:
         ax.legend(loc="upper left", fontsize=8)
     fig.tight_layout()
     fig.savefig(path)

@@ -194,6 +194,8 @@ class UavRecord:
     new_mission_verified: bool = False  # read back from the vehicle, item by item
     exit_acked: bool = False
     upload_failed: str | None = None
+    sid: tuple[int, int] | None = None  # the session of its latest allocation
+    new_mission_sid: tuple[int, int] | None = None  # the session its new mission came from
 
     bridge_down: str | None = None  # "KILL" / "STOP" when the test runner took it down
 
@@ -220,6 +222,7 @@ class RunState:
     last: dict[str, float] = field(default_factory=dict)
     errors: list[str] = field(default_factory=list)
     disruptions: list[dict[str, Any]] = field(default_factory=list)
+    requested_at: dict[tuple[int, int], float] = field(default_factory=dict)  # sid -> wall
     # every UAV's predicted position when the first replan request went out:
     # the evaluation positions of the snapshot for UAVs outside any subsystem
     epoch_positions: dict[int, tuple[float, float]] = field(default_factory=dict)
@@ -250,7 +253,13 @@ class RunState:
                 i: r.predicted for i, r in self.uavs.items() if r.predicted is not None
             }
         if event != "telemetry":
-            label = f"{event}:{data['outcome']}" if event == "session_closed" else event
+            label = (
+                f"{event}:{data['outcome']}"
+                if event == "session_closed"
+                else f"{event}:U{data['centre']}"
+                if event == "subsystem_chosen"
+                else event
+            )
             self.events.append((wall, uid, label))
             self.first.setdefault(event, wall)
             self.last[event] = wall
@@ -274,6 +283,9 @@ class RunState:
         elif event == "reached":
             rec.reached = True
         elif event == "request_sent":
+            # a session id is (centre, its request number): count them
+            n = 1 + sum(1 for c, _ in self.requested_at if c == uid)
+            self.requested_at[(uid, n)] = wall
             # the first epoch's circle: the snapshot is that epoch's
             self.circles.setdefault(uid, [int(i) for i in data["circle"]])
             if data.get("estimate") is not None:
@@ -286,12 +298,15 @@ class RunState:
             else:
                 rec.new_mission = [list(p) for p in data["waypoints"]]
                 rec.new_mission_acked_at = wall
+                rec.new_mission_sid = rec.sid
                 rec.new_mission_verified = bool(data.get("verified"))
                 rec.reached = False
         elif event == "upload_failed":
             rec.upload_failed = str(data["error"])
-        elif event == "inputs" and all(i["sid"] != data["sid"] for i in self.inputs):
-            self.inputs.append(dict(data))
+        elif event == "inputs":
+            rec.sid = (int(data["sid"][0]), int(data["sid"][1]))
+            if all(i["sid"] != data["sid"] for i in self.inputs):
+                self.inputs.append(dict(data))
 
     def all_done(self, wall: float) -> bool:
         if self.start_wall is None or self.sim_time(wall) < max(self.faults_at_sim, default=0):
@@ -479,6 +494,7 @@ def run(args: argparse.Namespace) -> int:
             "note: path_estimates_m is ignored in the closed loop; agents estimate live",
             file=sys.stderr,
         )
+
     def on_term(_sig: int, _frame: object) -> None:
         raise KeyboardInterrupt  # the same clean shutdown as Ctrl-C
 

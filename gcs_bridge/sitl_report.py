@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -19,6 +20,24 @@ if TYPE_CHECKING:
     from gcs_bridge.sitl_cmd import RunState
 
 log = logging.getLogger(__name__)
+
+
+def _sid(inputs: Mapping[str, Any]) -> tuple[int, int]:
+    return (int(inputs["sid"][0]), int(inputs["sid"][1]))
+
+
+def _last_ack(state: RunState, sids: set[tuple[int, int]]) -> float | None:
+    """When the last new mission that these sessions gave out was acknowledged."""
+    acks = [
+        r.new_mission_acked_at
+        for r in state.uavs.values()
+        if r.new_mission_acked_at is not None and r.new_mission_sid in sids
+    ]
+    return max(acks, default=None)
+
+
+def _ms_between(start: float | None, end: float | None) -> float | None:
+    return None if start is None or end is None else round(1000 * (end - start), 1)
 
 
 def snapshot_dict(sc: Scenario, state: RunState) -> dict[str, Any]:
@@ -122,28 +141,42 @@ def build_report(
         ("subsystem_formed", "subsystem_formed"),
         ("allocation_agreed", "allocation_agreed"),
     ):
-        t = state.first.get(key)
-        timings[name] = None if inj is None or t is None else round(1000 * (t - inj), 1)
-    acks = [r.new_mission_acked_at for r in state.uavs.values() if r.new_mission_acked_at]
-    latency = None if inj is None or not acks else round(1000 * (max(acks) - inj), 1)
-    timings["missions_acknowledged"] = latency
-
+        timings[name] = _ms_between(inj, state.first.get(key))
     # The reference: the planner on the same snapshot, and on the same inputs.
     snap = snapshot_dict(sc, state)
     snap_path = out / "snapshot.yaml"
     snap_path.write_text(yaml.safe_dump(snap, sort_keys=False))
     files["snapshot"] = str(snap_path)
     objective = 0.0
-    # The snapshot is the first epoch: the sessions whose members had not
-    # replanned before. Later epochs (a new fault after the first) are counted.
+    # The snapshot is the first epoch: the sessions asked for before any
+    # allocation was agreed, whose members had not replanned before. Later
+    # epochs (a new fault, such as a battery running low later) are counted
+    # and timed apart: they answer another fault than the one injected.
     agents_final: dict[int, int | None] = {}
     first_epoch: list[dict[str, Any]] = []
+    later: list[dict[str, Any]] = []
+    first_agreed = state.first.get("allocation_agreed", math.inf)
     for inp in state.inputs:
         res, sub_final = allocate_inputs(inp, sc)
         objective += res.objective
-        if not set(sub_final) & set(agents_final):
+        asked = state.requested_at.get(_sid(inp), -math.inf)
+        if asked <= first_agreed and not set(sub_final) & set(agents_final):
             first_epoch.append(inp)
             agents_final.update(sub_final)
+        else:
+            later.append(inp)
+    latency = _ms_between(inj, _last_ack(state, {_sid(i) for i in first_epoch}))
+    timings["missions_acknowledged"] = latency
+    later_epochs = [
+        {
+            "centre": _sid(inp)[0],
+            "members": sorted(int(m["id"]) for m in inp["members"]),
+            "request_to_last_ack_ms": _ms_between(
+                state.requested_at.get(_sid(inp)), _last_ack(state, {_sid(inp)})
+            ),
+        }
+        for inp in later
+    ]
     reference: dict[str, Any] = {"compared_uavs": sorted(agents_final)}
     try:
         snap_sc = load_scenario(snap_path)
@@ -167,7 +200,7 @@ def build_report(
             subsystems_match=ref_subs == agent_subs,
             subsystems_equal=sum(1 for c, m in ref_subs.items() if agent_subs.get(c) == m),
             subsystems_total=len(ref_subs),
-            later_epochs=len(state.inputs) - len(first_epoch),
+            later_epochs=len(later),
             match=ref_final == agents_final
             and (flown == {i: agents_final[i] for i in up} or len(state.inputs) > len(first_epoch)),
         )
@@ -198,6 +231,7 @@ def build_report(
         "total_objective": round(objective, 6),
         "replan_latency_ms": latency,
         "timings_ms": timings,
+        "later_epochs": later_epochs,
         "replans": len(state.inputs),
         "reference": reference,
         "timeline_ms": [[round(1000 * (w - inj), 1), uid, name] for w, uid, name in state.events]
@@ -264,13 +298,18 @@ def format_summary(report: dict[str, Any]) -> str:
         + ms(t.get("subsystem_formed"))
         + ", allocation agreed "
         + ms(t.get("allocation_agreed"))
-        + ", missions acknowledged "
+        + ", last new mission acknowledged "
         + ms(t.get("missions_acknowledged")),
         "same as `uav-replan plan` on the snapshot: "
         + ("yes" if report["reference"].get("match") else "NO")
         + f" (subsystems equal: {report['reference'].get('subsystems_equal', '?')} of "
         + f"{report['reference'].get('subsystems_total', '?')})",
     ]
+    for e in report["later_epochs"]:
+        lines.append(
+            f"later epoch (a new fault): U{e['centre']} with {len(e['members'])} UAVs, "
+            f"request to last new mission acknowledged {ms(e['request_to_last_ack_ms'])}"
+        )
     for name, path in report["files"].items():
         lines.append(f"  {name}: {path}")
     if report["errors"]:
