@@ -139,7 +139,8 @@ class VehicleController:
         self.config = config or ControllerConfig()
         self.tasks = {t.id: t for t in scenario.tasks}
         self.task: int | None = next(u.task for u in scenario.uavs if u.id == uav_id)
-        self.path: list[Point] = []  # the mission being flown, local plane
+        self._path: list[Point] = []  # the mission being flown, local plane
+        self._path_version = 0
         self.phase = Flight.WAIT_LINK
         self.app: ReplanApp | None = None
         self._pending_items: list[MissionItem] = []
@@ -149,6 +150,16 @@ class VehicleController:
         self._old_path: list[Point] = []  # restored when a new upload fails
         self._old_last_item = -1
         self._motion = Motion()
+        self._predicted: tuple[object, Point] = (None, (0.0, 0.0))
+
+    @property
+    def path(self) -> list[Point]:
+        return self._path
+
+    @path.setter
+    def path(self, points: list[Point]) -> None:
+        self._path = points
+        self._path_version += 1
 
     # -- what the protocol sees -----------------------------------------------
 
@@ -163,7 +174,13 @@ class VehicleController:
             return base or (0.0, 0.0)
         if self.phase not in (Flight.FLY, Flight.UPLOAD_NEW, Flight.RESTART):
             return pos
-        return advance_along(self.path, pos, self.config.cruise_speed_mps * self._lead_s)
+        # Asked for every frame the radio judges: compute once per telemetry
+        # position and path, not once per call.
+        key = (pos, self._path_version)
+        if self._predicted[0] != key:
+            lead = self.config.cruise_speed_mps * self._lead_s
+            self._predicted = (key, advance_along(self.path, pos, lead))
+        return self._predicted[1]
 
     def own_state(self, now: float) -> OwnState:
         a = self.session.assessment()

@@ -109,9 +109,7 @@ class ZenohSettings:
 class MeshAgent:
     """One local agent: a gossip core plus queues the agent's code awaits."""
 
-    def __init__(
-        self, mesh: AsyncMesh, core: GossipCore, monitor: PeerMonitor
-    ) -> None:
+    def __init__(self, mesh: AsyncMesh, core: GossipCore, monitor: PeerMonitor) -> None:
         self._mesh = mesh
         self.core = core
         self.monitor = monitor
@@ -169,6 +167,11 @@ class MeshAgent:
                 self._on_event(ev)
             else:
                 self.peer_events.put_nowait(ev)
+
+
+def _hear_all(agents: list[MeshAgent], data: bytes) -> None:
+    for agent in agents:
+        agent._hear(data)
 
 
 class AsyncMesh:
@@ -307,27 +310,34 @@ class AsyncMesh:
                 return
             self._session.put(self.key, tx.data, congestion_control=self._congestion)
             self.puts += 1
-            for other in self.agents.values():
-                if other is not agent:
-                    self._schedule(other, tx.data)
+            self._schedule(tx.data, skip=agent)
         for d in step.deliveries:
             agent._deliver(d)
 
-    def _schedule(self, agent: MeshAgent, data: bytes) -> None:
+    def _schedule(self, data: bytes, skip: MeshAgent | None = None) -> None:
+        """Every local agent (but `skip`) hears `data` after its radio's delay.
+
+        One loop callback per frame and delay, not per agent: with dozens of
+        agents in a session, a timer per agent and frame made the event loop's
+        heap the bridge's hottest code.
+        """
         assert self._loop is not None
-        delay = agent.core.radio.delay()
-        if delay > 0:
-            self._loop.call_later(delay, agent._hear, data)
-        else:
-            self._loop.call_soon(agent._hear, data)
+        groups: dict[float, list[MeshAgent]] = {}
+        for agent in self.agents.values():
+            if agent is not skip:
+                groups.setdefault(agent.core.radio.delay(), []).append(agent)
+        for delay, agents in groups.items():
+            if delay > 0:
+                self._loop.call_later(delay, _hear_all, agents, data)
+            else:
+                self._loop.call_soon(_hear_all, agents, data)
 
     def _drain(self) -> None:
         with self._inbox_lock:
             frames, self._inbox = self._inbox, []
             self._drain_armed = False
         for data in frames:
-            for agent in list(self.agents.values()):
-                self._schedule(agent, data)
+            self._schedule(data)
 
     def _token_change(self, key: str, present: bool) -> None:
         try:
