@@ -195,7 +195,8 @@ class UavRecord:
     exit_acked: bool = False
     upload_failed: str | None = None
     sid: tuple[int, int] | None = None  # the session of its latest allocation
-    new_mission_sid: tuple[int, int] | None = None  # the session its new mission came from
+    # (session, wall time) of each acknowledged change: a new mission or RTL
+    acked: list[tuple[tuple[int, int] | None, float]] = field(default_factory=list)
 
     bridge_down: str | None = None  # "KILL" / "STOP" when the test runner took it down
 
@@ -292,13 +293,14 @@ class RunState:
                 self.asked_with.setdefault(uid, (int(data["task"]), list(data["estimate"])))
         elif event == "exit_acked":
             rec.exit_acked = True
+            rec.acked.append((rec.sid, wall))
         elif event == "mission_acked":
             if data.get("initial"):
                 rec.task = data["task"]
             else:
                 rec.new_mission = [list(p) for p in data["waypoints"]]
                 rec.new_mission_acked_at = wall
-                rec.new_mission_sid = rec.sid
+                rec.acked.append((rec.sid, wall))
                 rec.new_mission_verified = bool(data.get("verified"))
                 rec.reached = False
         elif event == "upload_failed":

@@ -27,13 +27,8 @@ def _sid(inputs: Mapping[str, Any]) -> tuple[int, int]:
 
 
 def _last_ack(state: RunState, sids: set[tuple[int, int]]) -> float | None:
-    """When the last new mission that these sessions gave out was acknowledged."""
-    acks = [
-        r.new_mission_acked_at
-        for r in state.uavs.values()
-        if r.new_mission_acked_at is not None and r.new_mission_sid in sids
-    ]
-    return max(acks, default=None)
+    """When a vehicle last acknowledged a change (new mission or RTL) these sessions made."""
+    return max((w for r in state.uavs.values() for sid, w in r.acked if sid in sids), default=None)
 
 
 def _ms_between(start: float | None, end: float | None) -> float | None:
@@ -298,7 +293,7 @@ def format_summary(report: dict[str, Any]) -> str:
         + ms(t.get("subsystem_formed"))
         + ", allocation agreed "
         + ms(t.get("allocation_agreed"))
-        + ", last new mission acknowledged "
+        + ", last change acknowledged (new mission or RTL) "
         + ms(t.get("missions_acknowledged")),
         "same as `uav-replan plan` on the snapshot: "
         + ("yes" if report["reference"].get("match") else "NO")
@@ -308,7 +303,7 @@ def format_summary(report: dict[str, Any]) -> str:
     for e in report["later_epochs"]:
         lines.append(
             f"later epoch (a new fault): U{e['centre']} with {len(e['members'])} UAVs, "
-            f"request to last new mission acknowledged {ms(e['request_to_last_ack_ms'])}"
+            f"request to last change acknowledged {ms(e['request_to_last_ack_ms'])}"
         )
     for name, path in report["files"].items():
         lines.append(f"  {name}: {path}")

@@ -48,7 +48,13 @@ def test_latency_is_the_first_epochs_and_a_later_fault_is_timed_apart(tmp_path: 
                     {"initial": False, "task": action.task, "waypoints": [], "verified": True},
                     acks[-1],
                 )
-    assert acks  # U1 takes T2 (Table 11)
+            elif action.changed:
+                state.apply(uid, "exit", {}, wall(at))
+                me = next(m for m in app.last_inputs["members"] if m["id"] == uid)  # type: ignore[index]
+                if me["fault"] != "NF":  # a crashed vehicle gets no RTL
+                    acks.append(wall(at) + 0.6)  # the RTL's COMMAND_ACK
+                    state.apply(uid, "exit_acked", {"error": None}, acks[-1])
+    assert len(acks) == 2  # U1 takes T2 and U2 returns; U3 and U6 crashed (Table 11)
 
     # Much later U5's battery fails: an epoch of its own, with a new mission.
     t5 = inj + 30.0
