@@ -55,7 +55,7 @@ def generate(seed: int, n_uavs: int = 100, n_tasks: int = 40, n_obstacles: int =
         f"area_m: [{side:g}, {side:g}]",
         f"seed: {seed}",
         "sitl: {speedup: 5, time_limit_s: 900, altitude_m: 30, cruise_speed_mps: 10,"
-        " beacon_period_s: 1.0, protocol_time_scale: 3}",
+        " beacon_period_s: 1.0, protocol_time_scale: 2}",
         "uavs:",
     ]
     lines += [f"  - {{id: {i}, position_m: [{x:.1f}, {y:.1f}], task: {t}}}"

@@ -6,7 +6,7 @@ name: fleet_100
 comm_radius_m: 500
 area_m: [4000, 4000]
 seed: 4
-sitl: {speedup: 5, time_limit_s: 900, altitude_m: 30, cruise_speed_mps: 10, beacon_period_s: 1.0, protocol_time_scale: 3}
+sitl: {speedup: 5, time_limit_s: 900, altitude_m: 30, cruise_speed_mps: 10, beacon_period_s: 1.0, protocol_time_scale: 2}
 uavs:
   - {id: 1, position_m: [3423.3, 2504.5], task: 15}
   - {id: 2, position_m: [3786.3, 2606.9], task: 19}

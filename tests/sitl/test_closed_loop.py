@@ -69,10 +69,12 @@ def test_fleet_100_completes(tmp_path: Path) -> None:
         if u["final_task"] is not None and u["final_task"] != u["initial_task"]:
             assert u["new_mission_verified"], uid
     ref = report["reference"]
-    # The planner ran on the snapshot and every subsystem it found was compared
-    # with the agents' (how many are equal is reported; see README, closed loop).
-    assert "error" not in ref and ref["subsystems_total"] > 0
-    assert 0 <= ref["subsystems_equal"] <= ref["subsystems_total"]
+    # The planner on the snapshot the agents replanned on finds the same
+    # subsystems, member for member, and the same assignment.
+    assert "error" not in ref and ref["subsystems_total"] >= 5
+    assert ref["plan_subsystems"] == ref["agent_subsystems"]
+    assert ref["match"], ref
+    assert report["replan_latency_ms"] is not None
 
 
 def test_signed_closed_loop(tmp_path: Path) -> None:
