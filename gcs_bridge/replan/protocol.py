@@ -243,11 +243,27 @@ class ReplanApp:
         return min(times)
 
     def on_peer_event(self, event: PeerEvent, now: float) -> Sequence[Outgoing]:
-        if event.state is PeerState.DOWN:
-            self.down.add(event.peer)
-            self.neighbours.pop(event.peer, None)
-        else:
+        if event.state is not PeerState.DOWN:
             self.down.discard(event.peer)
+            return ()
+        self.down.add(event.peer)
+        self.neighbours.pop(event.peer, None)
+        s = self.session
+        if s is None or s.sid is None:
+            return ()  # still collecting: the division leaves the dead out
+        if s.sid[0] == event.peer and s.phase in (Phase.JOINED, Phase.ROSTERED):
+            # Our centre died: divide again on the requests of the living and
+            # join the centre that rule gives, rather than time out.
+            log.info("U%d: centre U%d is down, dividing again", self.uav_id, event.peer)
+            self.events.append(Event("centre_lost", now, {"centre": event.peer}))
+            s.sid, s.roster = None, None
+            s.estimates.clear()
+            return self._divide(s, now)
+        if s.sid[0] == self.uav_id and s.phase is Phase.GATHER and event.peer in s.expected:
+            s.expected = s.expected - {event.peer}
+            return self._maybe_roster(s, now)
+        if s.sid[0] == self.uav_id and s.phase is Phase.ESTIMATE:
+            return self._maybe_inputs(s, now)  # a dead member's estimates will not come
         return ()
 
     def on_timer(self, now: float) -> Sequence[Outgoing]:
@@ -514,7 +530,7 @@ class ReplanApp:
         if not reqs:
             self._close(now, "no_request")
             return []
-        circle: dict[int, frozenset[int]] = {c: frozenset(r["circle"]) for c, r in reqs.items()}
+        circle = {c: frozenset(r["circle"]) - self.down for c, r in reqs.items()}
         # A link is symmetric: two moving centres measure their distance from
         # beacons of different ages, and near R one may count the other while
         # the other does not. Every agent closes the same lists the same way.
@@ -543,7 +559,7 @@ class ReplanApp:
         )
         if mine.centre == self.uav_id:
             # Expect every UAV that the same rule, on our beacon table, puts here.
-            s.expected = frozenset(mine.members) - s.elsewhere
+            s.expected = frozenset(mine.members) - s.elsewhere - self.down
             s.joins.update(s.early_joins)
             s.joins[self.uav_id] = self._state_dict(now)
             s.phase = Phase.GATHER
@@ -703,7 +719,7 @@ class ReplanApp:
 
     def _maybe_inputs(self, s: _Session, now: float) -> list[Outgoing]:
         assert s.roster is not None
-        if set(s.roster["members"]) <= set(s.estimates):
+        if set(s.roster["members"]) - self.down <= set(s.estimates):
             return self._send_inputs(s, now)
         return []
 

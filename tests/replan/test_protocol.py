@@ -111,23 +111,6 @@ def test_member_killed_mid_allocation_is_excluded_consistently() -> None:
         assert closes and closes[-1].at <= FAULT_AT + 6.0
 
 
-def test_centre_silent_members_give_up_in_bounded_time() -> None:
-    sc = load_scenario(config_path("paper_4_2_1.yaml"))
-    fleet = build_fleet(sc, fault_at=FAULT_AT)
-    # the centre freezes (no liveliness signal) right after it divided
-    killed = kill_on(fleet, 4, "subsystem_chosen", token=False)
-    fleet.run(until=30.0)
-    assert killed
-    assert_quiet(fleet)
-    cfg = fleet.apps[1].config
-    for i, a in fleet.apps.items():
-        if i == 4:
-            continue
-        closes = [e for e in a.events if e.name == "session_closed"]
-        assert closes[-1].at <= FAULT_AT + cfg.request_window_s + cfg.member_timeout_s + 0.1
-        assert not a.actions  # nothing half-agreed is acted on
-
-
 @pytest.mark.slow
 def test_fleet_100_snapshot_equals_the_reference() -> None:
     """The shipped 100-UAV scenario, obstacle-aware estimates, on virtual time."""
@@ -289,3 +272,38 @@ def test_a_centre_stops_waiting_for_a_uav_that_leads_its_own_subsystem() -> None
     formed = next(e for e in centre.events if e.name == "subsystem_formed")
     assert formed.data["members"] == [1, 3, 4]
     assert formed.at < chosen.at + centre.config.join_window_s / 2
+
+
+@pytest.mark.parametrize("token", [True, False], ids=["killed", "frozen"])
+def test_members_of_a_dead_centre_divide_again_and_replan(token: bool) -> None:
+    """4.2.1's centre U4 dies right after dividing: killed (its liveliness
+    token goes with it) or frozen (silent until the peer timeout says it is
+    gone). Its members divide again on the living requests instead of timing
+    out, and the survivors end with the reference's answer for the fleet
+    without U4."""
+    from dataclasses import replace as dc_replace
+
+    sc = load_scenario(config_path("paper_4_2_1.yaml"))
+    peer_timeout_s = 3.0
+    fleet = build_fleet(sc, fault_at=FAULT_AT, peer_timeout_s=peer_timeout_s)
+    killed = kill_on(fleet, 4, "subsystem_chosen", token=token)
+    fleet.run(until=30.0)
+    assert killed
+    assert_quiet(fleet)
+    survivors = {i: a for i, a in fleet.apps.items() if i != 4}
+    lost = [i for i, a in survivors.items() if any(e.name == "centre_lost" for e in a.events)]
+    assert lost  # someone really was U4's member and noticed
+    noticed = killed[0] + (0.0 if token else peer_timeout_s)
+    for a in survivors.values():
+        outcomes = [e.data["outcome"] for e in a.events if e.name == "session_closed"]
+        assert not any(o.startswith("timeout") for o in outcomes), outcomes
+        assert a.events[-1].at <= noticed + a.config.join_window_s + 1.0
+        agreed = [e for e in a.events if e.name == "allocation_agreed"]
+        assert all(e.data["sid"][0] != 4 for e in agreed)  # nothing from the dead centre
+    without_u4 = dc_replace(
+        sc,
+        uavs=tuple(u for u in sc.uavs if u.id != 4),
+        faults=tuple(f for f in sc.faults if f.uav != 4),
+    )
+    ref = replan(without_u4)
+    assert {i: finals(fleet)[i] for i in survivors} == dict(ref.final_task)
