@@ -132,10 +132,9 @@ def test_centre_killed_right_after_its_request(tmp_path: Path) -> None:
     report = fly("paper_4_2_2.yaml", tmp_path, disrupt={2: ("KILL", "request_sent")})
     assert report["outcome"] == "completed" and report["ok"]
     sessions_end_in_bounded_time(report, 8000)
-    # Not asserted: that U3's subsystem still moves U1 to T2. It usually does,
-    # but in about one run in three U1 misses the inputs and keeps T1 after
-    # its 6 s timeout (a known weakness, see README, Guarantees).
-    assert report["uavs"]["1"]["final_task"] in (1, 2) and report["uavs"]["1"]["reached"]
+    assert not [n for _, _, n in report["timeline_ms"] if n.startswith("session_closed:timeout")]
+    # U3's subsystem still replans without U2: U1 takes T2 and reaches it
+    assert report["uavs"]["1"]["final_task"] == 2 and report["uavs"]["1"]["reached"]
 
 
 @pytest.mark.slow
