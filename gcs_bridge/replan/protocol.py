@@ -530,7 +530,10 @@ class ReplanApp:
         if not reqs:
             self._close(now, "no_request")
             return []
-        circle = {c: frozenset(r["circle"]) - self.down for c, r in reqs.items()}
+        # The circles as their centres sent them: `down` also holds peers
+        # merely out of radio range for a while, which differs from agent to
+        # agent, and every agent must divide on the same lists.
+        circle = {c: frozenset(r["circle"]) for c, r in reqs.items()}
         # A link is symmetric: two moving centres measure their distance from
         # beacons of different ages, and near R one may count the other while
         # the other does not. Every agent closes the same lists the same way.
