@@ -27,7 +27,7 @@ from gcs_bridge.mavlink import commands as cmd
 from gcs_bridge.mavlink.codec import MavMessage
 from gcs_bridge.mavlink.files import waypoints_to_items
 from gcs_bridge.mavlink.link import VehicleSession
-from gcs_bridge.mavlink.mission import MissionItem
+from gcs_bridge.mavlink.mission import MissionItem, TransferOutcome
 from gcs_bridge.replan.protocol import Action, OwnState, ReplanApp
 from planners.estimation import refine
 from planners.model import FaultType, Level, PathEstimate, Point, Scenario, Uav, distance
@@ -234,7 +234,7 @@ class VehicleController:
         elif self.phase in (Flight.UPLOAD, Flight.UPLOAD_NEW):
             out = s.mission.poll()
             if out is not None:
-                self._uploaded(out.ok, str(out.error) if out.error else "", out.verified, now)
+                self._uploaded(out, now)
         elif self.phase is Flight.EXITED:
             res = s.commands.poll()
             if res is not None:
@@ -307,10 +307,10 @@ class VehicleController:
         self.session.mission.upload(items, now, verify=False)
         self.phase = Flight.UPLOAD
 
-    def _uploaded(self, ok: bool, error: str, verified: bool, now: float) -> None:
+    def _uploaded(self, out: TransferOutcome, now: float) -> None:
         initial = self.phase is Flight.UPLOAD
-        if not ok:
-            self.status("upload_failed", {"initial": initial, "error": error})
+        if not out.ok:
+            self.status("upload_failed", {"initial": initial, "error": str(out.error)})
             # the vehicle keeps its old mission (nothing half-written flies)
             self.phase = Flight.FAILED if initial else Flight.FLY
             if not initial:
@@ -322,7 +322,9 @@ class VehicleController:
             {
                 "initial": initial,
                 "task": self.task,
-                "verified": verified,
+                "verified": out.verified,
+                # how long ago the vehicle accepted it (the readback came after)
+                "ack_age_s": 0.0 if out.accepted_at is None else now - out.accepted_at,
                 "items": self._last_item + 1,
                 "waypoints": [list(p) for p in self.path],
             },

@@ -299,8 +299,8 @@ class RunState:
                 rec.task = data["task"]
             else:
                 rec.new_mission = [list(p) for p in data["waypoints"]]
-                rec.new_mission_acked_at = wall
-                rec.acked.append((rec.sid, wall))
+                rec.new_mission_acked_at = wall - float(data.get("ack_age_s", 0.0))
+                rec.acked.append((rec.sid, rec.new_mission_acked_at))
                 rec.new_mission_verified = bool(data.get("verified"))
                 rec.reached = False
         elif event == "upload_failed":

@@ -263,6 +263,9 @@ class TransferOutcome:
     items: tuple[MissionItem, ...] | None
     error: MissionError | None = None
     verified: bool = False
+    # upload: when the vehicle accepted the new mission (its MISSION_ACK),
+    # before any readback; on the clock the client was driven with
+    accepted_at: float | None = None
 
     @property
     def ok(self) -> bool:
@@ -316,6 +319,7 @@ class MissionClient:
         self._received: list[MissionItem] = []
         self._operation = Operation.UPLOAD
         self._outcome: TransferOutcome | None = None
+        self._accepted_at: float | None = None
 
     # --- public API -----------------------------------------------------------
 
@@ -523,6 +527,7 @@ class MissionClient:
             )
         self._operation = op
         self._outcome = None
+        self._accepted_at = None
         self._attempts = 0
         self._restarts = 0
 
@@ -574,11 +579,12 @@ class MissionClient:
         self._timer = now + timeout
 
     def _finish_write(self, now: float) -> None:
+        self._accepted_at = now
         if self._operation is Operation.UPLOAD and self._verify and self._items:
             # Readback: reuse the download machinery, then compare.
             self._start_download(now)
             return
-        self._done(TransferOutcome(self._operation, self._items))
+        self._done(TransferOutcome(self._operation, self._items, accepted_at=now))
 
     def _finish_download(self, now: float) -> None:
         self._out.append(
@@ -596,7 +602,9 @@ class MissionClient:
             if err is not None:
                 self._fail(err)
                 return
-            self._done(TransferOutcome(self._operation, got, verified=True))
+            self._done(
+                TransferOutcome(self._operation, got, verified=True, accepted_at=self._accepted_at)
+            )
             return
         self._done(TransferOutcome(self._operation, got))
 

@@ -140,6 +140,19 @@ def test_vehicle_side_cancel_is_recovered_by_a_restart() -> None:
     assert p.commits == 1
 
 
+def test_a_verified_upload_says_when_the_vehicle_accepted_it() -> None:
+    """The ACK time, not the end of the readback: at 10 ms per leg the
+    vehicle's ACK arrives after 12 legs (COUNT, 5 x request and item, ACK);
+    the readback takes about as long again."""
+    c, p = MissionClient(1), VehiclePeer()
+    c.upload(items(5), 0.0, verify=True)
+    done = run(c, p, Channel(), Channel())
+    out = c.poll()
+    assert out is not None and out.ok and out.verified
+    assert out.accepted_at == pytest.approx(0.12)
+    assert done > out.accepted_at + 0.1
+
+
 def test_busy() -> None:
     c = MissionClient(1)
     c.upload(items(2), 0.0)
