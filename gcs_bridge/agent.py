@@ -39,6 +39,10 @@ MAV_CMD_NAV_TAKEOFF = 22
 MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
 MAV_AUTOPILOT_PX4 = 12
 REACHED_M = 5.0  # at the last waypoint (mission acceptance radius is smaller)
+# Streams the bridge never reads: asked off at link-up, as MAVSDK asks for the
+# rates it needs. LOCAL_POSITION_NED duplicates GLOBAL_POSITION_INT and was a
+# third of what a bridge parsed (pymavlink parsing dominates a bridge's CPU).
+UNUSED_STREAMS = (32,)  # LOCAL_POSITION_NED
 
 Status = Callable[[str, dict[str, Any]], None]
 
@@ -230,20 +234,21 @@ class VehicleController:
         if self.phase is Flight.WAIT_LINK:
             if s.telemetry.position_m is not None and s.telemetry.heartbeat_at is not None:
                 self.status("link_up", {"position": list(s.telemetry.position_m)})
+                s.commands.submit(cmd.stop_streams(UNUSED_STREAMS), now)
                 self._upload_initial(now)
         elif self.phase in (Flight.UPLOAD, Flight.UPLOAD_NEW):
             out = s.mission.poll()
             if out is not None:
                 self._uploaded(out, now)
         elif self.phase is Flight.EXITED:
-            res = s.commands.poll()
+            res = self._command_result()
             if res is not None:
                 self.status(
                     "exit_acked" if res.ok else "command_failed",
                     {"error": str(res.error) if res.error else None},
                 )
         elif self.phase in (Flight.START, Flight.RESTART):
-            res = s.commands.poll()
+            res = self._command_result()
             if res is not None:
                 if res.ok:
                     self.status("started" if self.phase is Flight.START else "flying", {})
@@ -251,6 +256,16 @@ class VehicleController:
                 else:
                     self.status("command_failed", {"error": str(res.error)})
                     self.phase = Flight.FLY if self.path else Flight.FAILED
+
+    def _command_result(self) -> cmd.CommandOutcome | None:
+        """The next outcome of a flight command; stream requests are only logged
+        (a vehicle that refuses them streams more, and that is all)."""
+        while (res := self.session.commands.poll()) is not None:
+            if not cmd.is_stream_request(res):
+                return res
+            if not res.ok:
+                log.info("U%d: streams not turned off: %s", self.uav_id, res.error)
+        return None
 
     # -- missions ---------------------------------------------------------------
 

@@ -45,6 +45,7 @@ MAV_CMD_NAV_LAND = 21
 MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
 MAV_CMD_NAV_TAKEOFF = 22
 MAV_CMD_COMPONENT_ARM_DISARM = 400
+MAV_CMD_SET_MESSAGE_INTERVAL = 511
 MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 PX4_MAIN_MODE_AUTO = 4
 PX4_AUTO_SUB_MODE_MISSION = 4
@@ -138,6 +139,16 @@ def return_to_launch() -> tuple[Command, ...]:
 
 def arm(on: bool = True) -> tuple[Command, ...]:
     return (Command.of(MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if on else 0.0),)
+
+
+def stop_streams(message_ids: Sequence[int]) -> tuple[Command, ...]:
+    """SET_MESSAGE_INTERVAL -1 (off) for each message: PX4 and ArduPilot honour
+    it per link, so other ground stations keep their streams."""
+    return tuple(Command.of(MAV_CMD_SET_MESSAGE_INTERVAL, m, -1) for m in message_ids)
+
+
+def is_stream_request(outcome: CommandOutcome) -> bool:
+    return all(c.command == MAV_CMD_SET_MESSAGE_INTERVAL for c in outcome.commands)
 
 
 def takeoff(altitude_m: float) -> tuple[Command, ...]:

@@ -86,12 +86,18 @@ def test_signed_closed_loop(tmp_path: Path) -> None:
 
     log = mavutil.mavlink_connection(str(tmp_path / "tlogs" / "vehicle_1.tlog"))
     frames = 0
+    kinds: list[str] = []
     while (m := log.recv_match()) is not None:
         if m.get_type() != "BAD_DATA":
             frames += 1
+            kinds.append(m.get_type())
             assert m.get_msgbuf()[2] & 0x01, f"unsigned {m.get_type()}"  # incompat: signed
     log.close()
     assert frames > 100
+    # the bridge turned off the stream it does not read, once the link was up
+    assert "LOCAL_POSITION_NED" in kinds
+    after = kinds[kinds.index("MISSION_COUNT") :]
+    assert "LOCAL_POSITION_NED" not in after[20:] and "GLOBAL_POSITION_INT" in after
     final = {int(k): v["final_task"] for k, v in report["uavs"].items()}
     assert final == {1: 2, 2: None, 3: None, 4: 4, 5: 3, 6: None, 7: 5}
 
