@@ -20,7 +20,9 @@ How agreement is reached (no central computer, no global view):
 3. JOIN (relayed once, resent until answered): a member sends its state (fault,
    level, range, task, position) to its centre; absorbed centres join too.
 4. ROSTER (centre, resent): the members and their original tasks. The centre
-   waits until every UAV it expects has joined or `join_window_s` ends.
+   waits until every UAV it expects has joined or `join_window_s` ends; it
+   keeps joins heard before it divided, and stops waiting for a UAV that is
+   down or listed in another centre's roster or inputs.
 5. ESTIMATES (each member, computed in parallel, resent): its path length and
    cost (9) from its evaluation position to each task of the roster.
 6. INPUTS (centre, resent until acknowledged): every member's state and
@@ -33,7 +35,8 @@ How agreement is reached (no central computer, no global view):
 The subsystem centre aggregates inputs; it does not decide for the others.
 A member that never delivers its estimates within `estimate_window_s` is left
 out by the centre (it keeps its mission); everyone sees the same INPUTS, so
-exclusion is consistent. Every wait is bounded; a session that times out
+exclusion is consistent. The members of a centre that goes down divide
+again on the living requests. Every wait is bounded; a session that times out
 falls back to the current missions. A fault during a session is handled by a
 new session afterwards (a new epoch), never mixed into the running one.
 """
