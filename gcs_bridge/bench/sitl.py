@@ -1,13 +1,17 @@
-"""Closed-loop latency: fault injection to allocation and to the last mission ACK.
+"""Closed-loop latency: fault injection to allocation and to the last ACK.
 
-Runs `uav-replan sitl` on the paper's cases (and the 100-UAV scenario unless
-quick) and times, in the same process, the pure planner on the snapshot the
+Runs `uav-replan sitl` on the paper's cases and (unless quick) the 100-UAV
+scenario, `REPEATS` times each, since on a shared 2-core machine one run says
+little, and times, in the same process, the pure planner on the snapshot the
 agents replanned on. Latencies are wall time and include the emulated radio
-delay (sitl.radio_delay_s per hop, 10 ms by default).
+delay (sitl.radio_delay_s per hop, 10 ms by default). The last ACK is the
+vehicle's MISSION_ACK of the last new mission, or the COMMAND_ACK of the last
+RTL, that the injected faults caused.
 """
 
 from __future__ import annotations
 
+import statistics
 import tempfile
 import time
 from pathlib import Path
@@ -17,40 +21,59 @@ from planners.estimation import path_estimator
 from planners.pipeline import replan, scenario_estimator
 from planners.scenario import config_path, load_scenario
 
+REPEATS = 3
 
-def run(quick: bool, seed: int) -> dict[str, Any]:
+
+def _one(name: str) -> tuple[dict[str, Any], float]:
+    """One closed loop and the planner's time on its snapshot (ms)."""
     from gcs_bridge.sitl_cmd import closed_loop
 
+    sc = load_scenario(config_path(name))
+    with tempfile.TemporaryDirectory() as tmp:
+        report = closed_loop(config_path(name), sc.sitl, out=Path(tmp), progress=False)
+        snap = load_scenario(Path(tmp) / "snapshot.yaml")
+        est = scenario_estimator(snap, fallback=path_estimator(snap))
+        t0 = time.perf_counter()
+        replan(snap, est, with_exact=False)
+        return report, 1000 * (time.perf_counter() - t0)
+
+
+def _median(values: list[float | None]) -> float | None:
+    known = [v for v in values if v is not None]
+    return round(statistics.median(known), 1) if known else None
+
+
+def run(quick: bool, seed: int) -> dict[str, Any]:
     names = ["paper_4_2_1.yaml", "paper_4_2_2.yaml"] + ([] if quick else ["fleet_100.yaml"])
     rows = []
     for name in names:
-        sc = load_scenario(config_path(name))
-        with tempfile.TemporaryDirectory() as tmp:
-            report = closed_loop(config_path(name), sc.sitl, out=Path(tmp), progress=False)
-            snap = load_scenario(Path(tmp) / "snapshot.yaml")
-            est = scenario_estimator(snap, fallback=path_estimator(snap))
-            t0 = time.perf_counter()
-            replan(snap, est, with_exact=False)
-            planner_ms = 1000 * (time.perf_counter() - t0)
-        t = report["timings_ms"]
+        runs = [_one(name) for _ in range(1 if quick else REPEATS)]
+        reports = [r for r, _ in runs]
+        acks = [r["replan_latency_ms"] for r in reports]
+        known = [a for a in acks if a is not None]
+        planner_ms = _median([p for _, p in runs]) or 0.0
+        ack = _median(acks)
+        ref = [r["reference"] for r in reports]
         rows.append(
             {
-                "scenario": sc.name,
-                "uavs": len(sc.uavs),
-                "outcome": report["outcome"],
-                "detected_ms": t.get("detected"),
-                "allocation_agreed_ms": t.get("allocation_agreed"),
-                "last_mission_ack_ms": report["replan_latency_ms"],
-                "planner_alone_ms": round(planner_ms, 2),
-                "ack_over_planner": (
-                    round(report["replan_latency_ms"] / planner_ms, 1)
-                    if report["replan_latency_ms"]
-                    else None
+                "scenario": reports[0]["scenario"],
+                "uavs": len(reports[0]["uavs"]),
+                "runs": len(runs),
+                "completed": sum(1 for r in reports if r["outcome"] == "completed"),
+                "detected_ms": _median([r["timings_ms"].get("detected") for r in reports]),
+                "allocation_agreed_ms": _median(
+                    [r["timings_ms"].get("allocation_agreed") for r in reports]
                 ),
-                "replans": report["replans"],
-                "reference_match": report["reference"].get("match"),
-                "subsystems_equal": report["reference"].get("subsystems_equal"),
-                "subsystems_total": report["reference"].get("subsystems_total"),
+                "last_ack_ms": ack,
+                "last_ack_range_ms": [min(known), max(known)] if known else None,
+                "planner_alone_ms": round(planner_ms, 2),
+                "ack_over_planner": round(ack / planner_ms, 1) if ack and planner_ms else None,
+                # runs in which every subsystem and the assignment equal `plan`'s
+                "runs_equal_to_plan": sum(
+                    1
+                    for x in ref
+                    if x.get("match") and x.get("subsystems_equal") == x.get("subsystems_total")
+                ),
             }
         )
     return {"seed": seed, "rows": rows}
@@ -61,16 +84,19 @@ def format_table(result: dict[str, Any]) -> str:
         return "-" if v is None else f"{v:.0f}"
 
     lines = [
-        "sitl: wall ms after the fault's injection (includes the emulated radio delay)",
-        f"{'scenario':<12} {'UAVs':>4} {'detect':>6} {'agreed':>6} {'last ACK':>8} "
-        f"{'planner':>8} {'ACK/plan':>8} {'subsys =':>8}  outcome",
+        "sitl: wall ms after the fault's injection, median of the runs "
+        "(includes the emulated radio delay)",
+        f"{'scenario':<12} {'UAVs':>4} {'runs':>4} {'detect':>6} {'agreed':>6} "
+        f"{'last ACK':>8} {'range':>11} {'planner':>8} {'ACK/plan':>8}  = plan",
     ]
     for r in result["rows"]:
         ratio = "-" if r["ack_over_planner"] is None else f"{r['ack_over_planner']:.1f}"
+        rng = r["last_ack_range_ms"]
+        span = "-" if rng is None else f"{rng[0]:.0f}-{rng[1]:.0f}"
         lines.append(
-            f"{r['scenario']:<12} {r['uavs']:>4} {ms(r['detected_ms']):>6} "
-            f"{ms(r['allocation_agreed_ms']):>6} {ms(r['last_mission_ack_ms']):>8} "
-            f"{r['planner_alone_ms']:>8.1f} {ratio:>8} "
-            f"{r['subsystems_equal']}/{r['subsystems_total']:<6}  {r['outcome']}"
+            f"{r['scenario']:<12} {r['uavs']:>4} {r['runs']:>4} {ms(r['detected_ms']):>6} "
+            f"{ms(r['allocation_agreed_ms']):>6} {ms(r['last_ack_ms']):>8} {span:>11} "
+            f"{r['planner_alone_ms']:>8.1f} {ratio:>8}  {r['runs_equal_to_plan']}/{r['runs']}"
+            + ("" if r["completed"] == r["runs"] else f"  ({r['completed']} completed)")
         )
     return "\n".join(lines)
