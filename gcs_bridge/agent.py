@@ -164,6 +164,9 @@ class VehicleController:
     def path(self, points: list[Point]) -> None:
         self._path = points
         self._path_version += 1
+        # The predicted position jumps to the new path: that jump is not
+        # motion, and neighbours would carry it forward for a whole window.
+        self._motion = Motion()
 
     # -- what the protocol sees -----------------------------------------------
 
