@@ -35,6 +35,33 @@ def _ms_between(start: float | None, end: float | None) -> float | None:
     return None if start is None or end is None else round(1000 * (end - start), 1)
 
 
+def split_epochs(state: RunState) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """The INPUTS of the first epoch (the injected faults') and of later ones.
+
+    First: sessions asked for before any allocation was agreed, whose members
+    had not replanned before. Later epochs answer another fault than the one
+    injected (a battery running low later, say).
+    """
+    first_agreed = state.first.get("allocation_agreed", math.inf)
+    first: list[dict[str, Any]] = []
+    later: list[dict[str, Any]] = []
+    seen: set[int] = set()
+    for inp in state.inputs:  # in arrival order
+        ids = {int(m["id"]) for m in inp["members"]}
+        if state.requested_at.get(_sid(inp), -math.inf) <= first_agreed and not ids & seen:
+            first.append(inp)
+            seen |= ids
+        else:
+            later.append(inp)
+    return first, later
+
+
+def _asked_in_first_epoch(state: RunState, uid: int) -> bool:
+    return state.requested_at.get((uid, 1), math.inf) <= state.first.get(
+        "allocation_agreed", math.inf
+    )
+
+
 def snapshot_dict(sc: Scenario, state: RunState) -> dict[str, Any]:
     """The fault snapshot the agents replanned on, as a scenario `plan` reads.
 
@@ -46,20 +73,18 @@ def snapshot_dict(sc: Scenario, state: RunState) -> dict[str, Any]:
     members: dict[int, dict[str, Any]] = {}
     est: dict[int, dict[int, float]] = {}
     cost: dict[int, dict[int, float]] = {}
-    for inp in state.inputs:  # in arrival order: a UAV's first epoch counts
-        fresh = {int(m["id"]) for m in inp["members"]} - set(members)
+    for inp in split_epochs(state)[0]:  # members are disjoint within an epoch
         for m in inp["members"]:
-            members.setdefault(int(m["id"]), m)
+            members[int(m["id"])] = m
         for u, row in inp["est"].items():
-            if int(u) not in fresh:
-                continue
             for t, (length, c) in row.items():
                 if math.isfinite(length):
                     est.setdefault(int(u), {})[int(t)] = round(float(length), 6)
                     cost.setdefault(int(u), {})[int(t)] = round(float(c), 9)
     for u, (t, (length, c)) in state.asked_with.items():
-        est.setdefault(u, {})[t] = round(float(length), 6)
-        cost.setdefault(u, {})[t] = round(float(c), 9)
+        if _asked_in_first_epoch(state, u):
+            est.setdefault(u, {})[t] = round(float(length), 6)
+            cost.setdefault(u, {})[t] = round(float(c), 9)
     uavs, faults = [], []
     for u in sc.uavs:
         rec = state.uavs[u.id]
@@ -92,11 +117,12 @@ def snapshot_dict(sc: Scenario, state: RunState) -> dict[str, Any]:
     for k in ("uavs", "faults", "path_estimates_m", "path_costs", "links", "sitl"):
         raw.pop(k, None)
     raw.update({"name": f"{sc.name}_snapshot", "uavs": uavs, "faults": faults})
-    if state.circles:
+    circles = {c: ns for c, ns in state.circles.items() if _asked_in_first_epoch(state, c)}
+    if circles:
         # The communication circles the requesting UAVs measured and sent
         # (positions of moving UAVs seen through beacons differ a little from
         # any single snapshot of positions, and the division follows circles).
-        raw["links"] = {c: sorted(ns) for c, ns in sorted(state.circles.items())}
+        raw["links"] = {c: sorted(ns) for c, ns in sorted(circles.items())}
     if est:
         raw["path_estimates_m"] = est
         raw["path_costs"] = cost
@@ -142,25 +168,17 @@ def build_report(
     snap_path = out / "snapshot.yaml"
     snap_path.write_text(yaml.safe_dump(snap, sort_keys=False))
     files["snapshot"] = str(snap_path)
+    # The snapshot is the first epoch; later ones are counted and timed apart.
+    first_epoch, later = split_epochs(state)
+    first_sids = {_sid(i) for i in first_epoch}
     objective = 0.0
-    # The snapshot is the first epoch: the sessions asked for before any
-    # allocation was agreed, whose members had not replanned before. Later
-    # epochs (a new fault, such as a battery running low later) are counted
-    # and timed apart: they answer another fault than the one injected.
     agents_final: dict[int, int | None] = {}
-    first_epoch: list[dict[str, Any]] = []
-    later: list[dict[str, Any]] = []
-    first_agreed = state.first.get("allocation_agreed", math.inf)
     for inp in state.inputs:
         res, sub_final = allocate_inputs(inp, sc)
         objective += res.objective
-        asked = state.requested_at.get(_sid(inp), -math.inf)
-        if asked <= first_agreed and not set(sub_final) & set(agents_final):
-            first_epoch.append(inp)
+        if _sid(inp) in first_sids:
             agents_final.update(sub_final)
-        else:
-            later.append(inp)
-    latency = _ms_between(inj, _last_ack(state, {_sid(i) for i in first_epoch}))
+    latency = _ms_between(inj, _last_ack(state, first_sids))
     timings["missions_acknowledged"] = latency
     later_epochs = [
         {
