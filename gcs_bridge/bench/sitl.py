@@ -26,7 +26,7 @@ REPEATS = 3
 
 def _one(name: str) -> tuple[dict[str, Any], float]:
     """One closed loop and the planner's time on its snapshot (ms)."""
-    from gcs_bridge.sitl_cmd import closed_loop
+    from gcs_bridge.sitl.runner import closed_loop
 
     sc = load_scenario(config_path(name))
     with tempfile.TemporaryDirectory() as tmp:

@@ -32,6 +32,7 @@ from typing import Any
 from gcs_bridge.mavlink.files import waypoints_to_items
 from gcs_bridge.mavlink.link import MavlinkAdapter
 from gcs_bridge.mavlink.mission import MissionItem
+from gcs_bridge.sitl.ports import free_udp_base
 
 log = logging.getLogger(__name__)
 ORIGIN = (47.397742, 8.545594, 488.0)
@@ -99,39 +100,13 @@ class _Relay:
         self.cside.close()
 
 
-def _free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = int(s.getsockname()[1])
-    s.close()
-    return port
-
-
-def _two_free_ports() -> int:
-    """A port p with p and p + 1 free on 127.0.0.1 (vehicles 1 and 2 send to base + id)."""
-    for _ in range(50):
-        a = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        b = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        try:
-            a.bind(("127.0.0.1", 0))
-            p = int(a.getsockname()[1])
-            b.bind(("127.0.0.1", p + 1))
-            return p
-        except OSError:
-            continue
-        finally:
-            a.close()
-            b.close()
-    raise RuntimeError("no two consecutive free UDP ports")
-
-
 def _mission(n: int, k: int) -> list[MissionItem]:
     pts = [(20.0 * (i % 10) + k, 20.0 * (i // 10) - k) for i in range(n)]
     return waypoints_to_items(pts, ORIGIN, 20.0 + k % 5, acceptance_radius_m=2.0)
 
 
-def _session(port: int, n_items: int, reps: int, seed: int, lossy: float) -> dict[str, Any]:
-    """One mock process with vehicles 1 (ours) and 2 (MAVSDK) sending to port, port + 1."""
+def _session(base: int, n_items: int, reps: int, seed: int, lossy: float) -> dict[str, Any]:
+    """One mock process with vehicles 1 (ours) and 2 (MAVSDK) sending to base + 1, base + 2."""
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins import mission_raw
 
@@ -139,14 +114,15 @@ def _session(port: int, n_items: int, reps: int, seed: int, lossy: float) -> dic
 
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
-    proc = ctx.Process(target=_serve, args=(port - 1, 900.0, q), daemon=True)
+    proc = ctx.Process(target=_serve, args=(base, 900.0, q), daemon=True)
     relays: list[_Relay] = []
-    ours_port, mavsdk_port = port, port + 1
+    ours_port, mavsdk_port = base + 1, base + 2
     if lossy:
-        ours_port, mavsdk_port = _free_port(), _free_port()
+        relay_base = free_udp_base([1, 2], avoid=base)
+        ours_port, mavsdk_port = relay_base + 1, relay_base + 2
         relays = [
-            _Relay(port, ours_port, lossy, seed),
-            _Relay(port + 1, mavsdk_port, lossy, seed + 1),
+            _Relay(base + 1, ours_port, lossy, seed),
+            _Relay(base + 2, mavsdk_port, lossy, seed + 1),
         ]
     ours = MavlinkAdapter(f"udpin:127.0.0.1:{ours_port}")
     gcs = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
@@ -233,8 +209,8 @@ LOSSES = (0.05, 0.2)
 
 
 def run(quick: bool, seed: int) -> dict[str, Any]:
-    clean = _session(_two_free_ports(), 100, 3 if quick else 10, seed, 0.0)
-    lossy = [_session(_two_free_ports(), 20, 3 if quick else 6, seed, p) for p in LOSSES]
+    clean = _session(free_udp_base([1, 2]), 100, 3 if quick else 10, seed, 0.0)
+    lossy = [_session(free_udp_base([1, 2]), 20, 3 if quick else 6, seed, p) for p in LOSSES]
     return {
         "seed": seed,
         "loopback": clean,

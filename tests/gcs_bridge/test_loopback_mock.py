@@ -90,11 +90,11 @@ def test_many_links_in_one_event_loop() -> None:
     """Two vehicles, two adapters, one asyncio loop: uploads run concurrently."""
     import asyncio
 
-    from gcs_bridge.bench.upload import _two_free_ports
+    from gcs_bridge.sitl.ports import free_udp_base
 
-    port = _two_free_ports()
-    adapters = [MavlinkAdapter(f"udpin:127.0.0.1:{port + i}") for i in range(2)]
-    proc, _ = start_mock(port - 1, [1, 2])
+    base = free_udp_base([1, 2])
+    adapters = [MavlinkAdapter(f"udpin:127.0.0.1:{base + 1 + i}") for i in range(2)]
+    proc, _ = start_mock(base, [1, 2])
     try:
         for i, a in enumerate(adapters):
             a.attach(a.wait_heartbeat(30, system_id=i + 1))

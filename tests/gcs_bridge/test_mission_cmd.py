@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import socket
 from pathlib import Path
 
 import pytest
@@ -11,16 +10,9 @@ from mockproc import start_mock, stop
 from gcs_bridge.cli import main
 from gcs_bridge.mavlink.files import MissionFile, load, save, waypoints_to_items
 from gcs_bridge.mavlink.mission import MissionItem
+from gcs_bridge.sitl.ports import free_udp_base
 
 ORIGIN = (47.397742, 8.545594, 488.0)
-
-
-def free_port() -> int:
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = int(s.getsockname()[1])
-    s.close()
-    return port
 
 
 def test_help_lists_options(capsys: pytest.CaptureFixture[str]) -> None:
@@ -47,7 +39,7 @@ def test_bad_inputs_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
 def test_no_vehicle_exits_1(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     good = tmp_path / "m.plan"
     save(MissionFile(tuple(waypoints_to_items([(0, 0)], ORIGIN, 10.0))), good)
-    port = free_port()
+    port = free_udp_base([0])
     rc = main(["upload", f"udpin:127.0.0.1:{port}", str(good), "--heartbeat-timeout", "1"])
     assert rc == 1
     assert "no vehicle heartbeat" in capsys.readouterr().err
@@ -56,8 +48,9 @@ def test_no_vehicle_exits_1(tmp_path: Path, capsys: pytest.CaptureFixture[str]) 
 @pytest.mark.network
 @pytest.mark.timeout(90)
 def test_upload_verify_then_download(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
-    port = free_port()
-    proc, _ = start_mock(port - 3, [3], duration_s=60)
+    base = free_udp_base([3])
+    port = base + 3
+    proc, _ = start_mock(base, [3], duration_s=60)
     try:
         items = waypoints_to_items([(10.0 * i, -5.0 * i) for i in range(12)], ORIGIN, 30.0)
         src = tmp_path / "in.plan"

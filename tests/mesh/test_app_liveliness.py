@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 
 from gcs_bridge.mesh.app import BusHost, MeshApp
-from gcs_bridge.mesh.demo import NeighbourBeacons
 from gcs_bridge.mesh.liveliness import PeerMonitor, PeerState
+from tests.support.beacons import NeighbourBeacons
 
 from .helpers import build_bus
 from .test_properties import two_hop_sets

@@ -19,11 +19,12 @@ import zenoh
 
 from gcs_bridge.mesh.app import run_app
 from gcs_bridge.mesh.core import GossipCore, MeshConfig
-from gcs_bridge.mesh.demo import NeighbourBeacons, PeerSpec, free_port, run_peer
 from gcs_bridge.mesh.envelope import DropReason
 from gcs_bridge.mesh.liveliness import PeerState
 from gcs_bridge.mesh.radio import RangeRadio
 from gcs_bridge.mesh.zenoh_adapter import AsyncMesh, ZenohSettings
+from gcs_bridge.sitl.ports import free_tcp_port as free_port
+from tests.support.beacons import NeighbourBeacons, PeerSpec, run_peer
 
 from .test_properties import two_hop_sets
 

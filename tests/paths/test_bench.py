@@ -6,7 +6,7 @@ import json
 
 import yaml
 
-from gcs_bridge.bench import paths as bench
+from planners.bench import paths as bench
 
 from .helpers import TABLES
 

@@ -386,7 +386,7 @@ def test_hungarian_rejects_non_square() -> None:
 def test_square_bench_gaps_are_never_negative() -> None:
     # The bench's one-to-one section: the Hungarian optimum is a true optimum, so no
     # allocator has a negative gap and the branch and bound sits exactly on it.
-    from gcs_bridge.bench.allocation import _square
+    from planners.bench.allocation import _square
 
     for uniform in (True, False):
         part = _square(3, np.random.default_rng(4), uniform=uniform)

@@ -8,10 +8,10 @@ from dataclasses import replace
 import pytest
 
 from gcs_bridge.replan.protocol import OwnState, allocate_inputs, digest_of
-from gcs_bridge.replan.sim import Fleet, build_fleet
 from planners.model import Scenario
 from planners.pipeline import replan
 from planners.scenario import config_path, load_scenario, parse_scenario
+from tests.support.fleet import Fleet, build_fleet
 
 FAULT_AT = 2.0
 

@@ -7,26 +7,20 @@ same subsystems and assignments as the offline reference on the same inputs.
 from __future__ import annotations
 
 import multiprocessing as mp
-import socket
 import time
 from typing import Any
 
 import pytest
 
-from gcs_bridge.bridge_cmd import mesh_section
-from gcs_bridge.replan.peers import peers_main
+from gcs_bridge.agent.host import mesh_section
+from gcs_bridge.sitl.ports import free_tcp_port
 from planners.estimation import path_estimator
 from planners.pipeline import replan, scenario_estimator
 from planners.scenario import config_path, load_scenario
+from tests.support.peers import peers_main
 
 pytestmark = [pytest.mark.network, pytest.mark.timeout(180)]
 KEY = bytes(range(32))
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def run_peers(
@@ -42,7 +36,7 @@ def run_peers(
 ) -> tuple[Any, dict[int, Any]]:
     sc = load_scenario(config_path(name))
     ids = [u.id for u in sc.uavs]
-    hub = f"tcp/127.0.0.1:{free_port()}"
+    hub = f"tcp/127.0.0.1:{free_tcp_port()}"
     ctx = mp.get_context("spawn")
     out = ctx.Queue()
     # processes need a few seconds to import and connect: the fault comes after

@@ -12,9 +12,9 @@ from __future__ import annotations
 import json
 
 from gcs_bridge.mesh.envelope import Codec, DropReason, Envelope
-from gcs_bridge.replan.sim import SIM_KEY, build_fleet
 from planners.pipeline import replan
 from planners.scenario import config_path, load_scenario
+from tests.support.fleet import SIM_KEY, build_fleet
 
 WRONG_KEY = b"not the swarm key, 32 bytes long"
 

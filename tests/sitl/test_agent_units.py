@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 
-from gcs_bridge.agent import Motion, advance_along
+from gcs_bridge.agent.controller import Motion, advance_along
 
 
 def test_motion_is_the_velocity_over_the_window() -> None:

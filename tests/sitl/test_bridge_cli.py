@@ -11,7 +11,7 @@ from pathlib import Path
 
 import pytest
 
-from gcs_bridge.sitl_cmd import free_udp_base
+from gcs_bridge.sitl.ports import free_udp_base
 from planners.scenario import config_path
 
 ROOT = Path(__file__).parents[2]

@@ -14,7 +14,7 @@ from typing import Any
 
 import pytest
 
-from gcs_bridge.sitl_cmd import closed_loop
+from gcs_bridge.sitl.runner import closed_loop
 from planners.scenario import config_path, load_scenario
 
 pytestmark = [pytest.mark.network, pytest.mark.timeout(240)]

@@ -11,10 +11,10 @@ from pathlib import Path
 
 import pytest
 
-from gcs_bridge.replan.sim import build_fleet
-from gcs_bridge.sitl_cmd import RunState, UavRecord
-from gcs_bridge.sitl_report import build_report
+from gcs_bridge.sitl.report import build_report
+from gcs_bridge.sitl.state import RunState, UavRecord
 from planners.scenario import config_path, load_scenario
+from tests.support.fleet import build_fleet
 
 START, FAULT_AT = 1000.0, 2.0  # wall clock of the mock's start; virtual fault time
 

@@ -15,23 +15,14 @@ from collections.abc import Sequence
 
 # name -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
-    "plan": ("gcs_bridge.plan_cmd", "offline replanning of a scenario's fault snapshot"),
-    "sitl": ("gcs_bridge.sitl_cmd", "closed-loop run: mock fleet, bridges, faults, replanning"),
+    "plan": ("gcs_bridge.cli.plan", "offline replanning of a scenario's fault snapshot"),
+    "sitl": ("gcs_bridge.cli.sitl", "closed-loop run: mock fleet, bridges, faults, replanning"),
     "mock": ("sitl_mock.cli", "run mock vehicles only (attach QGC, MAVProxy or MAVSDK)"),
-    "bridge": ("gcs_bridge.bridge_cmd", "one bridge agent for one vehicle (real or mock)"),
-    "upload": ("gcs_bridge.mission_cmd", "upload a .plan / QGC WPL 110 mission to a vehicle"),
-    "download": ("gcs_bridge.mission_cmd", "download a vehicle's mission to a file"),
-    "bench": ("gcs_bridge.bench", "benchmarks, printing ratios measured in one run"),
+    "bridge": ("gcs_bridge.cli.bridge", "one bridge agent for one vehicle (real or mock)"),
+    "upload": ("gcs_bridge.cli.mission", "upload a .plan / QGC WPL 110 mission to a vehicle"),
+    "download": ("gcs_bridge.cli.mission", "download a vehicle's mission to a file"),
+    "bench": ("gcs_bridge.cli.bench", "benchmarks, printing ratios measured in one run"),
 }
-
-
-def _load(module: str) -> object | None:
-    try:
-        return importlib.import_module(module)
-    except ModuleNotFoundError as exc:
-        if exc.name == module:
-            return None  # subcommand not built yet
-        raise
 
 
 def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
@@ -49,14 +40,10 @@ def build_parser(argv: Sequence[str]) -> argparse.ArgumentParser:
     for name, (module, help_text) in COMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
         if name == chosen:
-            mod = _load(module)
-            if mod is None:
-                p.set_defaults(_unavailable=module)
-            else:
-                add = getattr(mod, f"add_{name}_arguments", None) or mod.add_arguments  # type: ignore[attr-defined]
-                add(p)
-                run = getattr(mod, f"run_{name}", None) or mod.run  # type: ignore[attr-defined]
-                p.set_defaults(_run=run)
+            mod = importlib.import_module(module)
+            add = getattr(mod, f"add_{name}_arguments", None) or mod.add_arguments
+            add(p)
+            p.set_defaults(_run=getattr(mod, f"run_{name}", None) or mod.run)
     return parser
 
 
@@ -71,9 +58,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     )
     if args.command is None:
         parser.print_help()
-        return 2
-    if getattr(args, "_unavailable", None):
-        print(f"uav-replan {args.command}: not available in this build", file=sys.stderr)
         return 2
     try:
         return int(args._run(args))

@@ -6,18 +6,16 @@ import logging
 import math
 from collections.abc import Mapping
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import yaml
 
 from gcs_bridge.replan.protocol import allocate_inputs
+from gcs_bridge.sitl.state import RunState
 from planners.estimation import path_estimator
 from planners.model import Scenario
 from planners.pipeline import replan, scenario_estimator
 from planners.scenario import load_scenario
-
-if TYPE_CHECKING:
-    from gcs_bridge.sitl_cmd import RunState
 
 log = logging.getLogger(__name__)
 
@@ -222,7 +220,7 @@ def build_report(
 
     files.update(_write_missions(sc, state, out))
     try:
-        from gcs_bridge.figure import draw_field
+        from gcs_bridge.sitl.figure import draw_field
 
         files["picture"] = str(draw_field(sc, state, snap, out / "field.png"))
     except ImportError as exc:

@@ -8,12 +8,10 @@ at the evaluation positions. Plotting stays here, away from the planners.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from gcs_bridge.sitl.state import RunState
 from planners.model import Scenario
-
-if TYPE_CHECKING:
-    from gcs_bridge.sitl_cmd import RunState
 
 
 def draw_field(sc: Scenario, state: RunState, snapshot: dict[str, Any], path: Path) -> Path:

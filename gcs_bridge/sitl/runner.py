@@ -1,4 +1,4 @@
-"""`uav-replan sitl [SCENARIO]`: the closed loop, fault to new mission on every autopilot.
+"""The closed loop: mock vehicles and bridge agents as processes, watched to the end.
 
 One process runs the mock vehicles (one MAVLink endpoint each), other
 processes run the bridge agents; they meet only over MAVLink (UDP, PX4 SITL
@@ -12,28 +12,28 @@ progress, stops everything at the end (or on Ctrl-C) and writes the report.
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import contextlib
 import json
 import logging
-import math
 import multiprocessing as mp
 import os
 import queue
 import signal
-import socket
 import sys
 import threading
 import time
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-from planners.scenario import ScenarioError, config_path, load_scenario
+from gcs_bridge.agent.host import mesh_section
+from gcs_bridge.sitl.ports import free_tcp_port, free_udp_base
+from gcs_bridge.sitl.report import build_report
+from gcs_bridge.sitl.state import RunState, UavRecord
+from planners.scenario import load_scenario
 
 log = logging.getLogger(__name__)
 
@@ -133,8 +133,8 @@ def bridge_main(
 ) -> None:
     """Child process: the bridge agents of `specs`, until `stop_evt`."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from gcs_bridge.agent import ControllerConfig
-    from gcs_bridge.bridge_cmd import AgentSpec, run_bridges
+    from gcs_bridge.agent.controller import ControllerConfig
+    from gcs_bridge.agent.host import AgentSpec, run_bridges
     from gcs_bridge.replan.protocol import ProtocolConfig
 
     sc = load_scenario(scenario_path)
@@ -170,162 +170,6 @@ def bridge_main(
     except Exception as exc:  # reported to the parent, which decides
         events.put((0, "bridge_crashed", {"error": repr(exc)}, time.time()))
         raise
-
-
-# --- the run's bookkeeping (pure) -------------------------------------------------------
-
-
-@dataclass
-class UavRecord:
-    uav_id: int
-    initial_task: int | None
-    task: int | None = None
-    phase: str = "wait_link"
-    fault: str | None = None
-    level: str = "healthy"
-    range_m: float | None = None  # last assessed remaining range
-    detected_at: float | None = None
-    reached: bool = False
-    exited: bool = False
-    track: list[tuple[float, float]] = field(default_factory=list)
-    predicted: tuple[float, float] | None = None
-    new_mission: list[list[float]] | None = None
-    new_mission_acked_at: float | None = None
-    new_mission_verified: bool = False  # read back from the vehicle, item by item
-    exit_acked: bool = False
-    upload_failed: str | None = None
-    sid: tuple[int, int] | None = None  # the session of its latest allocation
-    # (session, wall time) of each acknowledged change: a new mission or RTL
-    acked: list[tuple[tuple[int, int] | None, float]] = field(default_factory=list)
-
-    bridge_down: str | None = None  # "KILL" / "STOP" when the test runner took it down
-
-    @property
-    def done(self) -> bool:
-        return (
-            self.reached
-            or self.exited
-            or self.fault == "NF"
-            or self.phase == "failed"
-            or self.bridge_down is not None
-        )
-
-
-@dataclass
-class RunState:
-    uavs: dict[int, UavRecord]
-    faults_at_sim: Sequence[float]
-    start_wall: float | None = None
-    speedup: float = 1.0
-    inputs: list[dict[str, Any]] = field(default_factory=list)
-    events: list[tuple[float, int, str]] = field(default_factory=list)  # wall, uav, name
-    first: dict[str, float] = field(default_factory=dict)  # event name -> first wall time
-    last: dict[str, float] = field(default_factory=dict)
-    errors: list[str] = field(default_factory=list)
-    disruptions: list[dict[str, Any]] = field(default_factory=list)
-    requested_at: dict[tuple[int, int], float] = field(default_factory=dict)  # sid -> wall
-    # every UAV's predicted position when the first replan request went out:
-    # the evaluation positions of the snapshot for UAVs outside any subsystem
-    epoch_positions: dict[int, tuple[float, float]] = field(default_factory=dict)
-    circles: dict[int, list[int]] = field(default_factory=dict)  # centre -> its request's circle
-    # centre -> (its task, [length, cost]) of the estimate that made it ask
-    asked_with: dict[int, tuple[int, list[float]]] = field(default_factory=dict)
-
-    def sim_time(self, wall: float) -> float:
-        return 0.0 if self.start_wall is None else (wall - self.start_wall) * self.speedup
-
-    def fault_wall(self) -> float | None:
-        if self.start_wall is None or not self.faults_at_sim:
-            return None
-        return self.start_wall + min(self.faults_at_sim) / self.speedup
-
-    def apply(self, uid: int, event: str, data: Mapping[str, Any], wall: float) -> None:
-        if event == "mock_ready":
-            self.start_wall, self.speedup = float(data["start_wall"]), float(data["speedup"])
-            return
-        if event == "bridge_crashed":
-            self.errors.append(str(data["error"]))
-            return
-        rec = self.uavs.get(uid)
-        if rec is None:
-            return
-        if event == "request_sent" and not self.epoch_positions:
-            self.epoch_positions = {
-                i: r.predicted for i, r in self.uavs.items() if r.predicted is not None
-            }
-        if event != "telemetry":
-            label = (
-                f"{event}:{data['outcome']}"
-                if event == "session_closed"
-                else f"{event}:U{data['centre']}"
-                if event == "subsystem_chosen"
-                else event
-            )
-            self.events.append((wall, uid, label))
-            self.first.setdefault(event, wall)
-            self.last[event] = wall
-        if event == "telemetry":
-            rec.phase = str(data["phase"])
-            if data.get("position"):
-                p = (float(data["position"][0]), float(data["position"][1]))
-                if not rec.track or math.dist(rec.track[-1], p) > 1.0:
-                    rec.track.append(p)
-            rec.predicted = (float(data["predicted"][0]), float(data["predicted"][1]))
-        elif event == "assessment":
-            rec.fault, rec.level = data["fault"], str(data["level"])
-            rec.range_m = data.get("range_m")
-            if rec.fault is not None and rec.detected_at is None:
-                rec.detected_at = wall
-        elif event == "allocation":
-            rec.task = data["task"]
-        elif event == "exit":
-            rec.exited = True
-            rec.task = None
-        elif event == "reached":
-            rec.reached = True
-        elif event == "request_sent":
-            # a session id is (centre, its request number): count them
-            n = 1 + sum(1 for c, _ in self.requested_at if c == uid)
-            self.requested_at[(uid, n)] = wall
-            # the first epoch's circle: the snapshot is that epoch's
-            self.circles.setdefault(uid, [int(i) for i in data["circle"]])
-            if data.get("estimate") is not None:
-                self.asked_with.setdefault(uid, (int(data["task"]), list(data["estimate"])))
-        elif event == "exit_acked":
-            rec.exit_acked = True
-            rec.acked.append((rec.sid, wall))
-        elif event == "mission_acked":
-            if data.get("initial"):
-                rec.task = data["task"]
-            else:
-                rec.new_mission = [list(p) for p in data["waypoints"]]
-                rec.new_mission_acked_at = wall - float(data.get("ack_age_s", 0.0))
-                rec.acked.append((rec.sid, rec.new_mission_acked_at))
-                rec.new_mission_verified = bool(data.get("verified"))
-                rec.reached = False
-        elif event == "upload_failed":
-            rec.upload_failed = str(data["error"])
-        elif event == "inputs":
-            rec.sid = (int(data["sid"][0]), int(data["sid"][1]))
-            if all(i["sid"] != data["sid"] for i in self.inputs):
-                self.inputs.append(dict(data))
-
-    def all_done(self, wall: float) -> bool:
-        if self.start_wall is None or self.sim_time(wall) < max(self.faults_at_sim, default=0):
-            return False
-        return all(r.done for r in self.uavs.values())
-
-    def progress(self, wall: float) -> str:
-        recs = self.uavs.values()
-        flying = sum(1 for r in recs if r.phase in ("fly", "upload_new", "restart"))
-        faulty = sum(1 for r in recs if r.fault)
-        reached = sum(1 for r in recs if r.reached)
-        uploads = sum(1 for r in recs if r.new_mission_acked_at)
-        return (
-            f"t={self.sim_time(wall):7.1f} s sim | flying {flying} | faulty {faulty} | "
-            f"replans {len(self.inputs)} | new missions {uploads} | reached {reached} | "
-            f"exited {sum(1 for r in recs if r.exited)} / {len(self.uavs)}"
-        )
 
 
 # --- the runner ------------------------------------------------------------------------------
@@ -374,161 +218,6 @@ def taken_down(state: RunState, owner: Mapping[int, Any]) -> set[str]:
     return {owner[u].name for u, r in state.uavs.items() if r.bridge_down and u in owner}
 
 
-def _free_tcp_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-def free_udp_base(ids: Sequence[int], avoid: int | None = None) -> int:
-    """A base port such that base + id is a free UDP port for every id."""
-    for _ in range(200):
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-            s.bind(("127.0.0.1", 0))
-            base = int(s.getsockname()[1]) - min(ids)
-        if base < 1024 or base + max(ids) > 65535:
-            continue
-        if avoid is not None and abs(base - avoid) <= max(ids):
-            continue
-        socks = []
-        try:
-            for i in ids:
-                u = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(u)
-                u.bind(("127.0.0.1", base + i))
-            return base
-        except OSError:
-            continue
-        finally:
-            for u in socks:
-                u.close()
-    raise RuntimeError("no free block of UDP ports on loopback")
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.description = (
-        "Closed-loop SITL: start mock vehicles and one bridge agent per UAV as separate "
-        "processes, fly the initial missions, apply the scenario's faults, let the fleet "
-        "replan over Zenoh, upload the new missions over MAVLink and fly them to the end. "
-        "Without SCENARIO the paper's 4.2.1 case runs."
-    )
-    parser.add_argument(
-        "scenario", nargs="?", help=f"scenario YAML (default: built-in {DEFAULT_SCENARIO})"
-    )
-    parser.add_argument(
-        "--speedup",
-        type=float,
-        help="simulated seconds per wall second (default: the scenario's sitl.speedup)",
-    )
-    parser.add_argument(
-        "--time-limit",
-        type=float,
-        help="simulated seconds (default: the scenario's sitl.time_limit_s)",
-    )
-    parser.add_argument(
-        "--out",
-        type=Path,
-        default=Path("out/sitl"),
-        help="output folder for report, picture and missions (default: %(default)s)",
-    )
-    parser.add_argument("--report", type=Path, help="also write the JSON report here")
-    parser.add_argument("--tlog", action="store_true", help="write a .tlog per vehicle")
-    parser.add_argument(
-        "--processes",
-        type=int,
-        default=None,
-        help="bridge processes (default: one per UAV up to 8, else 4)",
-    )
-    parser.add_argument(
-        "--estimator", choices=("rrtstar", "visibility", "astar"), default="rrtstar"
-    )
-    parser.add_argument(
-        "--radio-loss",
-        type=float,
-        help="emulated radio loss (default: the scenario's sitl.radio_loss)",
-    )
-    parser.add_argument("--quiet", action="store_true", help="no live progress line")
-    parser.add_argument(
-        "--mavlink-loss",
-        type=float,
-        default=0.0,
-        help="drop this share of MAVLink datagrams each way (a relay)",
-    )
-    parser.add_argument(
-        "--mavlink-jitter",
-        type=float,
-        default=0.0,
-        metavar="S",
-        help="delay MAVLink datagrams by up to S seconds (reorders)",
-    )
-    parser.add_argument(
-        "--signing-key",
-        metavar="HEX|@FILE",
-        help="MAVLink 2 signing on every vehicle and bridge (32 bytes)",
-    )
-
-
-def run(args: argparse.Namespace) -> int:
-    path = Path(args.scenario) if args.scenario else config_path(DEFAULT_SCENARIO)
-    try:
-        sc = load_scenario(path)
-    except ScenarioError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    sitl = sc.sitl
-    if args.speedup is not None:
-        sitl = replace(sitl, speedup=args.speedup)
-    if args.time_limit is not None:
-        sitl = replace(sitl, time_limit_s=args.time_limit)
-    if args.radio_loss is not None:
-        sitl = replace(sitl, radio_loss=args.radio_loss)
-    signing = None
-    if args.signing_key:
-        from gcs_bridge.mavlink.codec import parse_signing_key
-
-        try:
-            signing = parse_signing_key(args.signing_key)
-        except (ValueError, OSError) as exc:
-            print(f"error: --signing-key: {exc}", file=sys.stderr)
-            return 2
-    if sc.path_estimates_m:
-        print(
-            "note: path_estimates_m is ignored in the closed loop; agents estimate live",
-            file=sys.stderr,
-        )
-
-    def on_term(_sig: int, _frame: object) -> None:
-        raise KeyboardInterrupt  # the same clean shutdown as Ctrl-C
-
-    signal.signal(signal.SIGTERM, on_term)
-    try:
-        report = closed_loop(
-            path,
-            sitl,
-            out=args.out,
-            tlog=args.tlog,
-            processes=args.processes,
-            estimator=args.estimator,
-            progress=not args.quiet,
-            signing_key=signing,
-            mavlink_loss=args.mavlink_loss,
-            mavlink_jitter_s=args.mavlink_jitter,
-        )
-    except KeyboardInterrupt:
-        print("\ninterrupted; everything stopped", file=sys.stderr)
-        return 130
-    except RuntimeError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    from gcs_bridge.sitl_report import format_summary
-
-    print(format_summary(report))
-    if args.report:
-        args.report.parent.mkdir(parents=True, exist_ok=True)
-        args.report.write_text(json.dumps(report, indent=2))
-    return 0 if report["ok"] else 1
-
-
 def closed_loop(
     path: Path,
     sitl: Any,
@@ -553,15 +242,13 @@ def closed_loop(
     event, its process gets SIGKILL ("KILL") or SIGSTOP ("STOP"); this needs
     one bridge process per UAV (the default up to 8 UAVs).
     """
-    from gcs_bridge.bridge_cmd import mesh_section
-    from gcs_bridge.sitl_report import build_report
 
     sc = load_scenario(path)
     ids = [u.id for u in sc.uavs]
     base = free_udp_base(ids)
     lossy = mavlink_loss > 0 or mavlink_jitter_s > 0
     bridge_base = free_udp_base(ids, avoid=base) if lossy else base
-    hub = f"tcp/127.0.0.1:{_free_tcp_port()}"
+    hub = f"tcp/127.0.0.1:{free_tcp_port()}"
     n_proc = processes or (len(ids) if len(ids) <= 8 else 4)
     groups = [ids[k::n_proc] for k in range(n_proc) if ids[k::n_proc]]
     radio = {"radius_m": sc.comm_radius_m, "loss": sitl.radio_loss, "delay_s": sitl.radio_delay_s}
@@ -629,7 +316,7 @@ def closed_loop(
     tty = sys.stderr.isatty()
     relay_ready = ctx.Event()
     if lossy:
-        from gcs_bridge.lossy_relay import relay_main
+        from gcs_bridge.sitl.relay import relay_main
 
         pairs = [(base + u, bridge_base + u) for u in ids]
         procs.append(

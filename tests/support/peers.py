@@ -23,10 +23,10 @@ from gcs_bridge.mesh.app import run_app
 from gcs_bridge.mesh.config import load_mesh_settings
 from gcs_bridge.mesh.zenoh_adapter import AsyncMesh
 from gcs_bridge.replan.protocol import ProtocolConfig, ReplanApp
-from gcs_bridge.replan.sim import own_states
 from planners.estimation import path_estimator
 from planners.pipeline import scenario_estimator
 from planners.scenario import load_scenario
+from tests.support.fleet import own_states
 
 
 async def run_agents(

@@ -1,4 +1,4 @@
-"""`uav-replan bridge`: bridge agents for vehicles, one Zenoh session per process.
+"""The asyncio host of bridge agents: one Zenoh session per process, any number of agents.
 
 Each agent joins one MAVLink link (`gcs_bridge.mavlink`), one mesh identity
 (`gcs_bridge.mesh`) and the protocol (`gcs_bridge.replan`) through a
@@ -13,13 +13,9 @@ lines on stdout, the SITL runner collects them through a queue.
 
 from __future__ import annotations
 
-import argparse
 import asyncio
 import contextlib
-import json
 import logging
-import signal
-import sys
 import time
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -28,17 +24,14 @@ from typing import Any
 
 import numpy as np
 
-from gcs_bridge.agent import ControllerConfig, VehicleController
-from gcs_bridge.mavlink.codec import parse_signing_key
-from gcs_bridge.mavlink.link import LinkError, MavlinkAdapter
+from gcs_bridge.agent.controller import ControllerConfig, VehicleController
+from gcs_bridge.mavlink.link import MavlinkAdapter
 from gcs_bridge.mesh.app import run_app
-from gcs_bridge.mesh.config import MeshConfigError, load_mesh_settings
+from gcs_bridge.mesh.config import load_mesh_settings
 from gcs_bridge.mesh.zenoh_adapter import AsyncMesh
 from gcs_bridge.replan.protocol import ProtocolConfig, ReplanApp
 from planners.estimation import path_estimator
 from planners.model import Scenario
-from planners.paths import METHODS
-from planners.scenario import ScenarioError, load_scenario
 
 log = logging.getLogger(__name__)
 
@@ -177,65 +170,6 @@ async def _drive(
         await asyncio.sleep(TICK_S)
 
 
-# --- CLI ------------------------------------------------------------------------------
-
-
-def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.description = (
-        "Run bridge agents: each connects to one vehicle over MAVLink, assesses its "
-        "faults from telemetry, replans with its peers over Zenoh and uploads new "
-        "missions. Prints status events as JSON lines until interrupted."
-    )
-    parser.add_argument(
-        "--scenario",
-        required=True,
-        help="mission definition (tasks, obstacles, parameters, origin)",
-    )
-    parser.add_argument("--uav-id", type=int, help="the vehicle's UAV id (= system id)")
-    parser.add_argument("--mavlink", help="pymavlink connection string, e.g. udpin:127.0.0.1:14541")
-    parser.add_argument(
-        "--agent",
-        action="append",
-        default=[],
-        metavar="ID=CONN",
-        help="more agents in this process (repeatable)",
-    )
-    parser.add_argument("--swarm", default="uavr", help="swarm name (default: %(default)s)")
-    parser.add_argument(
-        "--swarm-key",
-        required=True,
-        metavar="HEX|@FILE",
-        help="shared swarm key (at least 16 bytes)",
-    )
-    parser.add_argument(
-        "--zenoh-listen",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to listen on (default: an ephemeral loopback port)",
-    )
-    parser.add_argument(
-        "--zenoh-connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447",
-    )
-    parser.add_argument(
-        "--radio-range",
-        type=float,
-        default=None,
-        help="emulate the radio with this range in metres (SITL); "
-        "default: the scenario's comm_radius_m; 0 turns emulation off",
-    )
-    parser.add_argument("--radio-loss", type=float, default=0.0, help="emulated loss probability")
-    parser.add_argument("--radio-delay", type=float, default=0.0, help="emulated per-hop delay, s")
-    parser.add_argument(
-        "--signing-key", metavar="HEX|@FILE", help="MAVLink 2 signing key (32 bytes)"
-    )
-    parser.add_argument("--estimator", choices=METHODS, default="rrtstar")
-
-
 def mesh_section(
     swarm: str,
     key: bytes,
@@ -259,65 +193,3 @@ def mesh_section(
         "radio": dict(radio),
         "zenoh": {"listen": list(listen), "connect": list(connect)},
     }
-
-
-def run(args: argparse.Namespace) -> int:
-    try:
-        scenario = load_scenario(args.scenario)
-        specs = [AgentSpec(args.uav_id, args.mavlink)] if args.uav_id is not None else []
-        if (args.uav_id is None) != (args.mavlink is None):
-            raise ValueError("--uav-id and --mavlink go together")
-        for a in args.agent:
-            uid, _, conn = a.partition("=")
-            if not conn or not uid.isdigit():
-                raise ValueError(f"--agent {a!r}: expected ID=CONNECTION")
-            specs.append(AgentSpec(int(uid), conn))
-        if not specs:
-            raise ValueError("give --uav-id and --mavlink, or --agent ID=CONN")
-        known = {u.id for u in scenario.uavs}
-        for s in specs:
-            if s.uav_id not in known:
-                raise ValueError(f"UAV {s.uav_id} is not in {scenario.source}")
-        key = read_key(args.swarm_key, "--swarm-key")
-        signing = parse_signing_key(args.signing_key) if args.signing_key else None
-        rng_m = scenario.comm_radius_m if args.radio_range is None else args.radio_range
-        radio: dict[str, Any] = (
-            {"enabled": False}
-            if rng_m == 0
-            else {"radius_m": rng_m, "loss": args.radio_loss, "delay_s": args.radio_delay}
-        )
-        section = mesh_section(
-            args.swarm, key, listen=args.zenoh_listen, connect=args.zenoh_connect, radio=radio
-        )
-    except (ScenarioError, ValueError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-
-    def printer(uid: int, event: str, data: Mapping[str, Any]) -> None:
-        if event != "telemetry":
-            print(
-                json.dumps({"t": round(time.time(), 3), "uav": uid, "event": event, **data}),
-                flush=True,
-            )
-
-    async def main() -> None:
-        stop = asyncio.Event()
-        loop = asyncio.get_running_loop()
-        for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
-        await run_bridges(
-            scenario,
-            specs,
-            section,
-            stop=stop,
-            status=printer,
-            signing_key=signing,
-            estimator=args.estimator,
-        )
-
-    try:
-        asyncio.run(main())
-    except (LinkError, MeshConfigError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    return 0

@@ -1,0 +1,171 @@
+"""The gossip transport over Zenoh on loopback (`uav-replan bench mesh`).
+
+- Two processes: a sender (spawned from this one) and a receiver, 64-byte
+  payloads; messages per second on loopback against the pure core in the
+  same process (encode, HMAC, decode, no Zenoh): `loopback_over_core`.
+- One session with many agents and a 600 m emulated radio, a few beacon
+  rounds: frames offered to the cores per second (every agent is offered
+  every put) and deliveries per second.
+
+Zenoh drops puts when its queues fill (seen once: 19,579 of 20,000 received
+under load); the bridges of `uav-replan sitl` set `block_on_congestion` so
+that the closed loop sees only the emulated loss.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+import multiprocessing as mp
+import time
+from typing import Any
+
+import numpy as np
+
+from gcs_bridge.mesh.core import GossipCore, MeshConfig
+from gcs_bridge.mesh.radio import RangeRadio
+from gcs_bridge.mesh.zenoh_adapter import AsyncMesh, ZenohSettings
+from gcs_bridge.sitl.ports import free_tcp_port
+
+_KEY = b"b" * 32
+_PAYLOAD = b"x" * 64
+
+
+async def _receive(port: int, n: int, out: Any) -> None:
+    settings = ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",), block_on_congestion=True)
+    async with AsyncMesh(MeshConfig(swarm="bench", key=_KEY), settings) as mesh:
+        agent = mesh.add_agent(2, lambda _t: (0.0, 0.0))
+        out.put("ready")
+        got = 0
+        t0 = t_last = 0.0
+        try:
+            while got < n:
+                await asyncio.wait_for(agent.recv(), 5.0)
+                t_last = time.perf_counter()
+                if got == 0:
+                    t0 = t_last
+                got += 1
+        except TimeoutError:
+            pass  # some were dropped (Zenoh congestion control)
+        out.put((got, t_last - t0))
+
+
+def receiver_main(port: int, n: int, out: Any) -> None:
+    """Process entry (spawned): receive `n` messages, report count and time."""
+    asyncio.run(_receive(port, n, out))
+
+
+async def _send(port: int, n: int) -> float:
+    settings = ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",), block_on_congestion=True)
+    async with AsyncMesh(MeshConfig(swarm="bench", key=_KEY), settings) as mesh:
+        while not mesh.peers():
+            await asyncio.sleep(0.05)
+        await asyncio.sleep(0.5)  # let the subscription reach the sender
+        agent = mesh.add_agent(1, lambda _t: (0.0, 0.0))
+        t0 = time.perf_counter()
+        for i in range(n):
+            agent.send("bench", _PAYLOAD)
+            if i % 200 == 0:
+                await asyncio.sleep(0)
+        elapsed = time.perf_counter() - t0
+        await asyncio.sleep(1.0)
+        return elapsed
+
+
+def core_throughput(n: int) -> float:
+    """Messages per second through send and receive of two cores, no transport."""
+    cfg = MeshConfig(swarm="bench", key=_KEY, max_skew_s=None, seq_window=64)
+    tx = GossipCore(cfg, 1, lambda _t: (0.0, 0.0))
+    rx = GossipCore(cfg, 2, lambda _t: (0.0, 0.0))
+    t0 = time.perf_counter()
+    for _ in range(n):
+        rx.receive(tx.send("bench", _PAYLOAD, 0.0).transmissions[0].data, 0.0)
+    return n / (time.perf_counter() - t0)
+
+
+def loopback(n: int) -> dict[str, float]:
+    ctx = mp.get_context("spawn")
+    out = ctx.Queue()
+    port = free_tcp_port()
+    rx = ctx.Process(target=receiver_main, args=(port, n, out))
+    rx.start()
+    try:
+        if out.get(timeout=30) != "ready":
+            raise RuntimeError("the receiver process did not start")
+        tx_elapsed = asyncio.run(_send(port, n))
+        got, rx_elapsed = out.get(timeout=60)
+    finally:
+        rx.join(timeout=20)
+        if rx.is_alive():
+            rx.kill()
+            rx.join(timeout=5)
+        out.close()
+    core = core_throughput(n)
+    zen = got / rx_elapsed if rx_elapsed > 0 else math.nan
+    return {
+        "messages": n,
+        "received": got,
+        "sender_msgs_per_s": round(n / tx_elapsed),
+        "loopback_msgs_per_s": round(zen),
+        "core_msgs_per_s": round(core),
+        "loopback_over_core": round(zen / core, 3),
+    }
+
+
+async def _session(agents: int, rounds: int, radius: float, seed: int) -> dict[str, float]:
+    pos = np.random.default_rng(seed).uniform(0, 5000, size=(agents, 2))
+    async with AsyncMesh(MeshConfig(swarm="bench-many", key=_KEY), ZenohSettings()) as mesh:
+        members = [
+            mesh.add_agent(i + 1, (lambda p: lambda _t: p)((float(x), float(y))),
+                           radio=RangeRadio(radius))
+            for i, (x, y) in enumerate(pos)
+        ]
+        t0 = time.perf_counter()
+        for _ in range(rounds):
+            for a in members:
+                a.send("beacon", _PAYLOAD)
+            await asyncio.sleep(0)
+
+        def offered() -> int:
+            return sum(a.core.stats.delivered + sum(a.core.stats.dropped.values()) for a in members)
+
+        # Every agent is local, so the count stops moving once all is handled.
+        last, still = -1, 0
+        while still < 3:
+            await asyncio.sleep(0)
+            count = offered()
+            still = still + 1 if count == last else 0
+            last = count
+        elapsed = time.perf_counter() - t0
+        delivered = sum(a.core.stats.delivered for a in members)
+        return {
+            "agents": agents,
+            "puts": mesh.puts,
+            "frames_offered_per_s": round(last / elapsed),
+            "deliveries_per_s": round(delivered / elapsed),
+        }
+
+
+def run(quick: bool, seed: int) -> dict[str, Any]:
+    return {
+        "seed": seed,
+        "loopback": loopback(2_000 if quick else 20_000),
+        "session": asyncio.run(_session(20 if quick else 100, 5, 600.0, seed)),
+    }
+
+
+def format_table(result: dict[str, Any]) -> str:
+    lb, ss = result["loopback"], result["session"]
+    return "\n".join(
+        [
+            "mesh: 64-byte messages, loopback between two processes, in one run",
+            f"  loopback {lb['loopback_msgs_per_s']:>9,} msg/s  "
+            f"({lb['received']} of {lb['messages']} received)",
+            f"  core     {lb['core_msgs_per_s']:>9,} msg/s  "
+            f"(encode + HMAC + decode, no transport)",
+            f"  loopback / core = {lb['loopback_over_core']:.3f}",
+            f"  one session, {ss['agents']} agents, 600 m radio: "
+            f"{ss['frames_offered_per_s']:,} frames offered/s, "
+            f"{ss['deliveries_per_s']:,} deliveries/s",
+        ]
+    )

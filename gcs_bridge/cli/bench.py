@@ -1,0 +1,66 @@
+"""`uav-replan bench`: benchmarks that print ratios measured in one run.
+
+Each benchmark module provides `run(quick: bool, seed: int) -> dict` (plain
+JSON data) and `format_table(result) -> str`. Speed is reported against a
+baseline timed in the same process, never as an absolute pass/fail.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import json
+import sys
+import time
+
+# The pure benches stand beside what they measure, in planners/bench/; the
+# ones that need sockets, processes or Zenoh in gcs_bridge/bench/.
+BENCHES = {
+    "allocation": "planners.bench.allocation",
+    "paths": "planners.bench.paths",
+    "scale": "planners.bench.scale",
+    "upload": "gcs_bridge.bench.upload",
+    "mesh": "gcs_bridge.bench.mesh",
+    "sitl": "gcs_bridge.bench.sitl",
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.description = (
+        "Benchmarks: allocation quality against the exact optimum and auction rounds "
+        "(allocation), path estimators against the exact shortest path (paths), mission "
+        "upload against MAVSDK (upload), fleets of 100 to 10,000 UAVs (scale), the gossip "
+        "transport over Zenoh (mesh), closed-loop latency (sitl). 'all' runs every one "
+        "whose dependencies are installed."
+    )
+    parser.add_argument("which", choices=[*BENCHES, "all"], help="benchmark to run")
+    parser.add_argument("--quick", action="store_true", help="small sizes (CI)")
+    parser.add_argument("--seed", type=int, default=1, help="instance generator seed")
+    parser.add_argument("--json", action="store_true", help="print JSON instead of tables")
+
+
+def run(args: argparse.Namespace) -> int:
+    names = list(BENCHES) if args.which == "all" else [args.which]
+    results: dict[str, object] = {}
+    for name in names:
+        mod = importlib.import_module(BENCHES[name])
+        print(
+            f"bench {name}: running{' (quick)' if args.quick else ''} ...",
+            file=sys.stderr,
+            flush=True,
+        )
+        t0 = time.perf_counter()
+        try:
+            res = mod.run(quick=args.quick, seed=args.seed)
+        except ModuleNotFoundError as exc:  # an optional dependency (MAVSDK for upload)
+            print(f"bench {name}: needs {exc.name}: pip install '.[bench]'", file=sys.stderr)
+            if args.which != "all":
+                return 2
+            continue
+        res["wall_s"] = round(time.perf_counter() - t0, 3)
+        results[name] = res
+        if not args.json:
+            print(mod.format_table(res), end="\n\n", flush=True)
+    if args.json:
+        print(json.dumps(results, indent=2))
+    return 0
