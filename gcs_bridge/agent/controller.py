@@ -1,16 +1,27 @@
-"""One UAV's bridge: its vehicle link, its fault assessment and its protocol app.
+"""The flight side of one bridge: its vehicle's missions, sans-IO.
 
-`VehicleController` is sans-IO. It reads the vehicle's telemetry through a
-`gcs_bridge.mavlink.link.VehicleSession`, gives the protocol (`ReplanApp`) its
-own state (evaluation position, task, fault, range) and turns the protocol's
-actions into MAVLink: the initial mission, the new mission of a UAV whose task
-changed, return-to-launch for a UAV that exits. The host (`bridge_cmd`) owns
-the sockets and calls `receive` and `tick`.
+`VehicleController` watches the vehicle through a
+`gcs_bridge.mavlink.link.VehicleSession` (which the agent core feeds) and
+flies the missions the replanning gives it: the initial mission at link-up
+(take-off, arm, start), a new mission when an allocation changes the task
+(upload, read back, set current, start), return to launch (or land) when an
+allocation leaves it without a task. `update(now)` is called after every
+input to the session; it picks up the session's outcomes and the telemetry
+and returns the agent's own state for the protocol when it changed.
 
-Flight phases: WAIT_LINK -> UPLOAD -> START -> FLY (-> UPLOAD_NEW -> RESTART ->
-FLY) -> REACHED, or EXITED. A new mission replaces the old one only when the
-vehicle acknowledged all of it (the mission protocol's guarantee); a failed
-upload leaves the old mission flying and is reported.
+The flight phases and their moves are one table, `FLIGHT`: (phase, input)
+-> next phase; an input the table does not list for the phase raises
+`FlightError` (a bug in this agent, never the vehicle's doing: the inputs
+are derived from what the vehicle said and the phase it is in).
+
+    WAIT_LINK -> UPLOAD -> START -> FLY (-> UPLOAD_NEW -> RESTART -> FLY) -> REACHED
+    WAIT_LINK -> IDLE (no task); FLY or REACHED -> EXITED; UPLOAD or START -> FAILED
+
+A new mission replaces the old one only when the vehicle acknowledged all of
+it (the mission protocol's guarantee); a failed upload leaves the old
+mission flying and is reported. Allocations that arrive while a mission is
+going up or being started wait for it (one transfer per vehicle); in EXITED
+and FAILED the flight is over and they are reported and ignored.
 """
 
 from __future__ import annotations
@@ -18,45 +29,99 @@ from __future__ import annotations
 import logging
 import math
 from collections import deque
-from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, replace
 from enum import Enum
-from typing import Any
+from typing import Final
 
+from gcs_bridge.events import (
+    Assessed,
+    CommandFailed,
+    Event,
+    ExitAcked,
+    Exited,
+    Flying,
+    Idle,
+    Ignored,
+    LinkUp,
+    MissionAcked,
+    Reached,
+    Started,
+    TaskAssigned,
+    Telemetry,
+    UploadFailed,
+)
 from gcs_bridge.mavlink import commands as cmd
-from gcs_bridge.mavlink.codec import MavMessage
+from gcs_bridge.mavlink.codec import MavMessage, mavlink2
+from gcs_bridge.mavlink.faults import Assessment, FaultTable
 from gcs_bridge.mavlink.files import waypoints_to_items
 from gcs_bridge.mavlink.link import VehicleSession
 from gcs_bridge.mavlink.mission import MissionItem, TransferOutcome
-from gcs_bridge.replan.protocol import Action, OwnState, ReplanApp
+from gcs_bridge.replan.protocol import Action, OwnState, member_of
 from planners.estimation import refine
-from planners.model import FaultType, Level, PathEstimate, Point, Scenario, Uav, distance
+from planners.model import FaultType, Level, PathEstimate, Point, Scenario, distance
+from planners.paths.geometry import project_on_segment
 from planners.pipeline import Estimator
 
 log = logging.getLogger(__name__)
 
-MAV_CMD_NAV_TAKEOFF = 22
-MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-MAV_AUTOPILOT_PX4 = 12
 REACHED_M = 5.0  # at the last waypoint (mission acceptance radius is smaller)
 # Streams the bridge never reads: asked off at link-up, as MAVSDK asks for the
 # rates it needs. LOCAL_POSITION_NED duplicates GLOBAL_POSITION_INT and was a
 # third of what a bridge parsed (pymavlink parsing dominates a bridge's CPU).
-UNUSED_STREAMS = (32,)  # LOCAL_POSITION_NED
-
-Status = Callable[[str, dict[str, Any]], None]
+UNUSED_STREAMS = (mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED,)
 
 
 class Flight(Enum):
     WAIT_LINK = "wait_link"
-    UPLOAD = "upload"
-    START = "start"
+    UPLOAD = "upload"  # the initial mission going up
+    START = "start"  # arming and starting it
     FLY = "fly"
-    UPLOAD_NEW = "upload_new"
-    RESTART = "restart"
+    UPLOAD_NEW = "upload_new"  # a new mission going up (the old one still flies)
+    RESTART = "restart"  # flying the new mission from its first item
     REACHED = "reached"
-    EXITED = "exited"
-    FAILED = "failed"
+    IDLE = "idle"  # linked, nothing to fly
+    EXITED = "exited"  # told to return or land, or crashed
+    FAILED = "failed"  # the initial mission did not go up or did not start
+
+
+class Input(Enum):
+    LINK_UP = "link up"  # first heartbeat and position
+    NO_TASK = "no task"  # link up with nothing to fly
+    ACCEPTED = "mission accepted"  # the whole mission acknowledged (and read back)
+    REFUSED = "mission refused"  # the upload failed; the vehicle keeps its old mission
+    STARTED = "started"  # arm and start (or set current and start) acknowledged
+    NOT_STARTED = "start failed"
+    ARRIVED = "arrived"  # at the last waypoint
+    NEW_TASK = "new task"  # an allocation changed the task
+    EXIT = "exit"  # an allocation left the UAV without a task
+
+
+_F, _I = Flight, Input
+FLIGHT: Final[Mapping[Flight, Mapping[Input, Flight]]] = {
+    _F.WAIT_LINK: {_I.LINK_UP: _F.UPLOAD, _I.NO_TASK: _F.IDLE},
+    _F.UPLOAD: {_I.ACCEPTED: _F.START, _I.REFUSED: _F.FAILED},
+    _F.START: {_I.STARTED: _F.FLY, _I.NOT_STARTED: _F.FAILED},
+    _F.FLY: {_I.ARRIVED: _F.REACHED, _I.NEW_TASK: _F.UPLOAD_NEW, _I.EXIT: _F.EXITED},
+    # A refused new mission leaves the old one flying.
+    _F.UPLOAD_NEW: {_I.ACCEPTED: _F.RESTART, _I.REFUSED: _F.FLY},
+    # The new mission is on the vehicle either way; a failed start is reported.
+    _F.RESTART: {_I.STARTED: _F.FLY, _I.NOT_STARTED: _F.FLY},
+    _F.REACHED: {_I.NEW_TASK: _F.UPLOAD_NEW, _I.EXIT: _F.EXITED},
+    _F.IDLE: {_I.NEW_TASK: _F.UPLOAD},  # on the ground: the initial sequence
+    _F.EXITED: {},
+    _F.FAILED: {},
+}
+# Phases in which a transfer or a start is under way: allocations wait.
+BUSY: Final = frozenset(
+    {Flight.WAIT_LINK, Flight.UPLOAD, Flight.START, Flight.UPLOAD_NEW, Flight.RESTART}
+)
+OVER: Final = frozenset({Flight.EXITED, Flight.FAILED})
+MOVING: Final = frozenset({Flight.FLY, Flight.UPLOAD_NEW, Flight.RESTART})
+
+
+class FlightError(RuntimeError):
+    """An input `FLIGHT` does not allow in the phase: a bug in the controller."""
 
 
 @dataclass(frozen=True)
@@ -65,28 +130,20 @@ class ControllerConfig:
     cruise_speed_mps: float = 10.0  # for the predicted position along the path
     verify_uploads: bool = True  # read every new mission back before flying it
     exit_command: str = "rtl"  # or "land"
+    telemetry_period_s: float = 0.2  # how often a Telemetry event is reported
+
+    def __post_init__(self) -> None:
+        if self.exit_command not in ("rtl", "land"):
+            raise ValueError(f"exit_command must be 'rtl' or 'land', got {self.exit_command!r}")
 
 
 def advance_along(path: Sequence[Point], pos: Point, dist: float) -> Point:
     """The point `dist` metres further along `path` from the point nearest `pos`."""
     if len(path) < 2 or dist <= 0:
         return pos
-    best = (math.inf, 0, 0.0)
-    for k in range(len(path) - 1):
-        (ax, ay), (bx, by) = path[k], path[k + 1]
-        dx, dy = bx - ax, by - ay
-        seg2 = dx * dx + dy * dy
-        t = (
-            0.0
-            if seg2 == 0
-            else max(0.0, min(1.0, ((pos[0] - ax) * dx + (pos[1] - ay) * dy) / seg2))
-        )
-        d = math.hypot(ax + t * dx - pos[0], ay + t * dy - pos[1])
-        if d < best[0]:
-            best = (d, k, t)
-    _, k, t = best
-    (ax, ay), (bx, by) = path[k], path[k + 1]
-    cur = (ax + t * (bx - ax), ay + t * (by - ay))
+    nearest = [project_on_segment(pos, path[k], path[k + 1]) for k in range(len(path) - 1)]
+    k = min(range(len(nearest)), key=lambda i: distance(nearest[i], pos))
+    cur = nearest[k]
     for nxt in path[k + 1 :]:
         seg = distance(cur, nxt)
         if seg >= dist:
@@ -132,267 +189,276 @@ class VehicleController:
         scenario: Scenario,
         session: VehicleSession,
         estimator: Estimator,
-        status: Status,
-        config: ControllerConfig | None = None,
+        config: ControllerConfig,
+        faults: FaultTable,
     ) -> None:
         self.uav_id = uav_id
         self.scenario = scenario
         self.session = session
         self.estimator = estimator
-        self.status = status
-        self.config = config or ControllerConfig()
+        self.config = config
+        self.faults = faults
         self.tasks = {t.id: t for t in scenario.tasks}
         self.task: int | None = next(u.task for u in scenario.uavs if u.id == uav_id)
-        self._path: list[Point] = []  # the mission being flown, local plane
-        self._path_version = 0
         self.phase = Flight.WAIT_LINK
-        self.app: ReplanApp | None = None
-        self._pending_items: list[MissionItem] = []
+        self.path: tuple[Point, ...] = ()  # the mission being flown, local plane
+        # What the protocol is told: None until the link is up.
+        self.own: OwnState | None = None
         self._last_item = -1
-        self._lead_s = scenario.params.t_d_s + scenario.params.delta_s
-        self._reported_fault: tuple[str | None, int] | None = None
-        self._old_path: list[Point] = []  # restored when a new upload fails
-        self._old_last_item = -1
+        self._old: tuple[tuple[Point, ...], int] = ((), -1)  # restored when a new upload fails
+        self._waiting: deque[Action] = deque()  # allocations that came while busy
         self._motion = Motion()
-        self._predicted: tuple[object, Point] = (None, (0.0, 0.0))
+        self._lead_m = config.cruise_speed_mps * (scenario.params.t_d_s + scenario.params.delta_s)
+        self._seen: tuple[object, bool] = (None, False)  # telemetry snapshot, link lost
+        self._reported: tuple[FaultType | None, Level] = (None, Level.HEALTHY)
+        self._next_report = -math.inf
+        self._dirty = False  # own state changed since it was last returned
+        self._events: list[Event] = []
 
-    @property
-    def path(self) -> list[Point]:
-        return self._path
-
-    @path.setter
-    def path(self, points: list[Point]) -> None:
-        self._path = points
-        self._path_version += 1
-        # The predicted position jumps to the new path: that jump is not
-        # motion, and neighbours would carry it forward for a whole window.
-        self._motion = Motion()
-
-    # -- what the protocol sees -----------------------------------------------
-
-    def position(self) -> Point | None:
-        return self.session.telemetry.position_m
-
-    def predicted(self, now: float) -> Point:
-        """Position at t + t_d + delta along the current path (SPEC section 3)."""
-        pos = self.position()
-        if pos is None:
-            base = next(u.position for u in self.scenario.uavs if u.id == self.uav_id)
-            return base or (0.0, 0.0)
-        if self.phase not in (Flight.FLY, Flight.UPLOAD_NEW, Flight.RESTART):
-            return pos
-        # Asked for every frame the radio judges: compute once per telemetry
-        # position and path, not once per call.
-        key = (pos, self._path_version)
-        if self._predicted[0] != key:
-            lead = self.config.cruise_speed_mps * self._lead_s
-            self._predicted = (key, advance_along(self.path, pos, lead))
-        return self._predicted[1]
-
-    def own_state(self, now: float) -> OwnState:
-        a = self.session.assessment()
-        rng = a.range_m
-        if a.fault_type is None and math.isinf(rng):
-            rng = self.scenario.params.healthy_range_m
-        task = self.task if self.phase is not Flight.EXITED else None
-        return OwnState(
-            self.predicted(now), task, a.fault_type, a.level, rng, self._motion.velocity()
-        )
-
-    # -- inputs from the host -----------------------------------------------
+    # -- inputs -----------------------------------------------------------------------
 
     def receive(self, m: MavMessage, now: float) -> None:
-        if m.get_srcSystem() != self.session.target_system:
-            return
+        """A message from the vehicle, after the session has seen it."""
         if (
             m.get_type() == "MISSION_ITEM_REACHED"
+            and m.get_srcSystem() == self.session.target_system
             and self.phase is Flight.FLY
             and int(m.seq) == self._last_item
         ):
-            self.phase = Flight.REACHED
-            self.status("reached", {"task": self.task})
+            self._arrived(now)
 
-    def tick(self, now: float) -> None:
-        self._watch_fault(now)
-        self._motion.add(now, self.predicted(now))
-        # One transfer per vehicle at a time: an allocation that arrives while
-        # a mission is still going up (or being started) waits for it.
-        busy = self.phase in (Flight.UPLOAD, Flight.START, Flight.UPLOAD_NEW, Flight.RESTART)
-        if self.app is not None and not busy and not self.session.mission.busy:
-            while self.app.actions:
-                self._act(self.app.actions.pop(0), now)
-                if self.phase is Flight.UPLOAD_NEW:
-                    break  # the next action (if any) after this upload
+    def update(self, now: float) -> OwnState | None:
+        """After any input to the session: outcomes, telemetry, waiting allocations.
+
+        Returns the own state for the protocol when it changed (never before
+        the link is up: a vehicle never heard is not in the swarm).
+        """
+        self._outcomes(now)
         s = self.session
-        pos = s.telemetry.position_m
-        if (
-            self.phase is Flight.FLY
-            and self.path
-            and pos is not None
-            and distance(pos, self.path[-1]) <= REACHED_M
-        ):
-            # MISSION_ITEM_REACHED may be lost on a lossy link: position decides too
-            self.phase = Flight.REACHED
-            self.status("reached", {"task": self.task})
+        if s.telemetry is not self._seen[0] or s.link_lost != self._seen[1]:
+            self._seen = (s.telemetry, s.link_lost)
+            self._telemetry(now)
+        self._run_waiting(now)
+        if not self._dirty or self.own is None:
+            return None
+        self._dirty = False
+        self.own = replace(
+            self.own,
+            task=None if self.phase is Flight.EXITED else self.task,
+            velocity=self._motion.velocity(),
+        )
+        return self.own
+
+    def allocate(self, action: Action, now: float) -> None:
+        """An allocation this UAV took part in; acted on now or when the phase allows."""
+        self._event(TaskAssigned(at=now, task=action.task, changed=action.changed))
+        if action.changed:
+            self._waiting.append(action)
+            self._run_waiting(now)
+
+    def take_events(self) -> list[Event]:
+        out, self._events = self._events, []
+        return out
+
+    # -- the transition table -----------------------------------------------------------
+
+    def _go(self, inp: Input) -> None:
+        nxt = FLIGHT[self.phase].get(inp)
+        if nxt is None:
+            raise FlightError(f"U{self.uav_id}: {inp.value!r} in {self.phase.value}")
+        self.phase = nxt
+        self._dirty = True
+
+    def _event(self, event: Event) -> None:
+        self._events.append(event)
+
+    # -- what the vehicle said ------------------------------------------------------------
+
+    def _telemetry(self, now: float) -> None:
+        s = self.session
+        t = s.telemetry
+        pos = t.position_m
+        if self.phase is Flight.WAIT_LINK and (pos is None or t.heartbeat_at is None):
+            return  # not linked yet: a vehicle never heard has no fault either
+        a = s.assessment(self.faults)
         if self.phase is Flight.WAIT_LINK:
-            if s.telemetry.position_m is not None and s.telemetry.heartbeat_at is not None:
-                self.status("link_up", {"position": list(s.telemetry.position_m)})
-                s.commands.submit(cmd.stop_streams(UNUSED_STREAMS), now)
-                self._upload_initial(now)
-        elif self.phase in (Flight.UPLOAD, Flight.UPLOAD_NEW):
+            assert pos is not None
+            self._event(LinkUp(at=now, position=pos))
+            s.commands.submit(cmd.stop_streams(UNUSED_STREAMS), now)
+        self._watch_fault(a, now)
+        if pos is not None:
+            self._moved(pos, now)
+        assert self.own is not None
+        # One rule for an unknown range: the documented healthy range.
+        rng = a.range_m if math.isfinite(a.range_m) else self.scenario.params.healthy_range_m
+        self.own = replace(self.own, fault_type=a.fault_type, level=a.level, range_m=rng)
+        self._dirty = True
+        if self.phase is Flight.WAIT_LINK:
+            if self.task is None:
+                self._go(Input.NO_TASK)
+                self._event(Idle(at=now))
+            else:
+                self._upload(self.task, self._plan(self.task, self.own.position), now)
+
+    def _moved(self, pos: Point, now: float) -> None:
+        if self.phase is Flight.FLY and self.path and distance(pos, self.path[-1]) <= REACHED_M:
+            # MISSION_ITEM_REACHED may be lost on a lossy link: position decides too
+            self._arrived(now)
+        # Position at t + t_d + delta along the current path (SPEC section 3).
+        evaluation = advance_along(self.path, pos, self._lead_m) if self.phase in MOVING else pos
+        self._motion.add(now, evaluation)
+        if self.own is None:
+            self.own = OwnState(evaluation, self.task)
+        else:
+            self.own = replace(self.own, position=evaluation)
+        if now >= self._next_report:
+            self._next_report = now + self.config.telemetry_period_s
+            self._event(
+                Telemetry(
+                    at=now, position=pos, predicted=evaluation, phase=self.phase.value,
+                    task=self.task,
+                )
+            )
+
+    def _arrived(self, now: float) -> None:
+        self._go(Input.ARRIVED)
+        self._event(Reached(at=now, task=self.task))
+
+    def _watch_fault(self, a: Assessment, now: float) -> None:
+        key = (a.fault_type, a.level)
+        if key != self._reported:
+            self._reported = key
+            self._event(
+                Assessed(
+                    at=now,
+                    fault=a.fault_type.value if a.fault_type else None,
+                    level=a.level.label,
+                    range_m=None if math.isinf(a.range_m) else a.range_m,
+                    cause=a.cause.value,
+                )
+            )
+
+    def _outcomes(self, now: float) -> None:
+        s = self.session
+        if self.phase in (Flight.UPLOAD, Flight.UPLOAD_NEW):
             out = s.mission.poll()
             if out is not None:
                 self._uploaded(out, now)
-        elif self.phase is Flight.EXITED:
-            res = self._command_result()
-            if res is not None:
-                self.status(
-                    "exit_acked" if res.ok else "command_failed",
-                    {"error": str(res.error) if res.error else None},
-                )
-        elif self.phase in (Flight.START, Flight.RESTART):
-            res = self._command_result()
-            if res is not None:
+        while (res := s.commands.poll()) is not None:
+            if cmd.is_stream_request(res):
+                # a vehicle that refuses them streams more, and that is all
+                if not res.ok:
+                    log.info("U%d: streams not turned off: %s", self.uav_id, res.error)
+            elif self.phase is Flight.EXITED:
                 if res.ok:
-                    self.status("started" if self.phase is Flight.START else "flying", {})
-                    self.phase = Flight.FLY
+                    self._event(ExitAcked(at=now))
                 else:
-                    self.status("command_failed", {"error": str(res.error)})
-                    self.phase = Flight.FLY if self.path else Flight.FAILED
+                    self._event(CommandFailed(at=now, error=str(res.error)))
+            elif self.phase in (Flight.START, Flight.RESTART):
+                restart = self.phase is Flight.RESTART
+                if res.ok:
+                    self._go(Input.STARTED)
+                    self._event(Flying(at=now) if restart else Started(at=now))
+                else:
+                    self._go(Input.NOT_STARTED)
+                    self._event(CommandFailed(at=now, error=str(res.error)))
 
-    def _command_result(self) -> cmd.CommandOutcome | None:
-        """The next outcome of a flight command; stream requests are only logged
-        (a vehicle that refuses them streams more, and that is all)."""
-        while (res := self.session.commands.poll()) is not None:
-            if not cmd.is_stream_request(res):
-                return res
-            if not res.ok:
-                log.info("U%d: streams not turned off: %s", self.uav_id, res.error)
-        return None
+    # -- missions ---------------------------------------------------------------------------
 
-    # -- missions ---------------------------------------------------------------
+    def _plan(
+        self, task: int, start: Point, estimate: PathEstimate | None = None
+    ) -> tuple[Point, ...]:
+        """The path to fly: the estimate (made here from `start` when the
+        allocation brought none) refined by PSO, as the paper does."""
+        assert self.own is not None
+        me = member_of(self.uav_id, replace(self.own, position=start)).to_uav(self.scenario.params)
+        target = self.tasks[task]
+        if estimate is None or len(estimate.waypoints) < 2:
+            estimate = self.estimator(me, target)
+        if len(estimate.waypoints) < 2:  # an estimator that gives lengths only
+            estimate = PathEstimate(distance(start, target.position), (start, target.position))
+        return tuple(refine(self.scenario, me, target, estimate).waypoints)
 
     def _items(self, points: Sequence[Point], takeoff: bool) -> list[MissionItem]:
         items = waypoints_to_items(points, self.scenario.origin, self.config.altitude_m)
         if takeoff:
-            lat, lon = items[0].lat, items[0].lon
             items.insert(
                 0,
                 MissionItem(
-                    command=MAV_CMD_NAV_TAKEOFF,
-                    frame=MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+                    command=mavlink2.MAV_CMD_NAV_TAKEOFF,
+                    frame=mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
                     param4=math.nan,
-                    x=round(lat * 1e7),
-                    y=round(lon * 1e7),
+                    x=items[0].x,
+                    y=items[0].y,
                     z=self.config.altitude_m,
                 ),
             )
         return items
 
-    def _plan_to(self, task: int, start: Point) -> list[Point]:
-        """The path to fly: estimate from `start`, refined (PSO), as the paper does."""
-        me = self._uav(start)
-        est = self.estimator(me, self.tasks[task])
-        if len(est.waypoints) < 2:
-            est = PathEstimate(
-                distance(start, self.tasks[task].position), (start, self.tasks[task].position)
-            )
-        return list(refine(self.scenario, me, self.tasks[task], est).waypoints)
-
-    def _uav(self, pos: Point) -> Uav:
-        st = self.session.assessment()
-        rng = st.range_m if math.isfinite(st.range_m) else self.scenario.params.healthy_range_m
-        return Uav(
-            self.uav_id,
-            pos,
-            self.task,
-            st.level,
-            st.fault_type,
-            rng,
-            self.scenario.params.reliability[st.level],
-        )
-
-    def _upload_initial(self, now: float) -> None:
-        pos = self.session.telemetry.position_m
-        assert pos is not None
-        if self.task is None:
-            self.phase = Flight.REACHED  # nothing to fly
-            self.status("idle", {})
-            return
-        self.path = self._plan_to(self.task, pos)
-        items = self._items(self.path, takeoff=True)
+    def _upload(self, task: int, path: tuple[Point, ...], now: float) -> None:
+        """Start the upload of a mission to `task` (the initial one from the ground)."""
+        initial = self.phase in (Flight.WAIT_LINK, Flight.IDLE)
+        self._old = (self.path, self._last_item)
+        self.task, self.path = task, path
+        # The predicted position jumps to the new path: that jump is not
+        # motion, and neighbours would carry it forward for a whole window.
+        self._motion = Motion()
+        items = self._items(path, takeoff=initial)
         self._last_item = len(items) - 1
-        self.session.mission.upload(items, now, verify=False)
-        self.phase = Flight.UPLOAD
+        self.session.mission.upload(items, now, verify=self.config.verify_uploads and not initial)
+        self._go(Input.LINK_UP if self.phase is Flight.WAIT_LINK else Input.NEW_TASK)
 
     def _uploaded(self, out: TransferOutcome, now: float) -> None:
         initial = self.phase is Flight.UPLOAD
         if not out.ok:
-            self.status("upload_failed", {"initial": initial, "error": str(out.error)})
-            # the vehicle keeps its old mission (nothing half-written flies)
-            self.phase = Flight.FAILED if initial else Flight.FLY
-            if not initial:
-                self._last_item = self._old_last_item
-                self.path = self._old_path
+            self._event(UploadFailed(at=now, initial=initial, error=str(out.error)))
+            self._go(Input.REFUSED)
+            if not initial:  # the vehicle keeps its old mission (nothing half-written flies)
+                self.path, self._last_item = self._old
+                self._motion = Motion()
             return
-        self.status(
-            "mission_acked",
-            {
-                "initial": initial,
-                "task": self.task,
-                "verified": out.verified,
-                # how long ago the vehicle accepted it (the readback came after)
-                "ack_age_s": 0.0 if out.accepted_at is None else now - out.accepted_at,
-                "items": self._last_item + 1,
-                "waypoints": [list(p) for p in self.path],
-            },
+        self._event(
+            MissionAcked(
+                at=now,
+                initial=initial,
+                task=self.task,
+                verified=out.verified,
+                accepted_at=now if out.accepted_at is None else out.accepted_at,
+                items=self._last_item + 1,
+                waypoints=self.path,
+            )
         )
-        s = self.session
-        if initial:
-            s.commands.submit(cmd.arm() + cmd.start_mission(self._autopilot()), now)
-            self.phase = Flight.START
-        else:
-            s.commands.submit(cmd.set_current(0) + cmd.start_mission(self._autopilot()), now)
-            self.phase = Flight.RESTART
+        self._go(Input.ACCEPTED)
+        first = cmd.arm() if initial else cmd.set_current(0)
+        self.session.commands.submit(first + cmd.start_mission(self._autopilot()), now)
 
     def _autopilot(self) -> int:
         ap = self.session.telemetry.autopilot
-        return MAV_AUTOPILOT_PX4 if ap is None else ap
+        return int(mavlink2.MAV_AUTOPILOT_PX4) if ap is None else ap
 
-    def _act(self, action: Action, now: float) -> None:
-        self.status("allocation", {"task": action.task, "changed": action.changed})
-        if not action.changed:
+    def _run_waiting(self, now: float) -> None:
+        """Apply waiting allocations, one transfer at a time."""
+        while self._waiting and self.phase not in BUSY and not self.session.mission.busy:
+            self._apply(self._waiting.popleft(), now)
+
+    def _apply(self, action: Action, now: float) -> None:
+        if self.phase in OVER:
+            log.info(
+                "U%d: allocation to %s ignored in %s", self.uav_id, action.task, self.phase.value
+            )
+            self._event(Ignored(at=now, task=action.task, phase=self.phase.value))
             return
         if action.task is None:
+            self._go(Input.EXIT)
             self.task = None
-            self.phase = Flight.EXITED
-            if self.session.assessment().fault_type is not FaultType.NF:
-                exit_cmd = (
-                    cmd.land() if self.config.exit_command == "land" else cmd.return_to_launch()
-                )
-                self.session.commands.submit(exit_cmd, now)
-            self.status("exit", {})
+            if self.own is not None and self.own.fault_type is not FaultType.NF:
+                # a crashed vehicle flies nowhere; the others return (or land)
+                land = self.config.exit_command == "land"
+                self.session.commands.submit(cmd.land() if land else cmd.return_to_launch(), now)
+            self._event(Exited(at=now))
             return
-        pos = self.session.telemetry.position_m or self.predicted(now)
-        self._old_path, self._old_last_item = self.path, self._last_item
-        self.task = action.task
-        self.path = self._plan_to(action.task, pos)
-        items = self._items(self.path, takeoff=False)
-        self._last_item = len(items) - 1
-        self.session.mission.upload(items, now, verify=self.config.verify_uploads)
-        self.phase = Flight.UPLOAD_NEW
-
-    def _watch_fault(self, now: float) -> None:
-        a = self.session.assessment()
-        key = (a.fault_type.value if a.fault_type else None, int(a.level))
-        if key != self._reported_fault and (a.fault_type is not None or self._reported_fault):
-            self.status(
-                "assessment",
-                {
-                    "fault": key[0],
-                    "level": Level(key[1]).label,
-                    "range_m": None if math.isinf(a.range_m) else a.range_m,
-                    "cause": a.cause.value,
-                },
-            )
-        self._reported_fault = key
+        if action.path is not None and len(action.path.waypoints) >= 2:
+            start = action.path.waypoints[0]  # the evaluation position it was estimated from
+        else:
+            start = self.session.telemetry.position_m or self.own.position  # type: ignore[union-attr]
+        self._upload(action.task, self._plan(action.task, start, action.path), now)

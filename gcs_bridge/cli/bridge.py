@@ -12,11 +12,11 @@ import asyncio
 import json
 import signal
 import sys
-import time
-from collections.abc import Mapping
-from typing import Any
 
-from gcs_bridge.agent.host import AgentSpec, mesh_section, read_key, run_bridges
+from gcs_bridge.agent.config import BridgeConfig, mesh_section, scenario_radio
+from gcs_bridge.agent.host import AgentSpec, run_bridges
+from gcs_bridge.events import Event, Telemetry
+from gcs_bridge.keys import read_key
 from gcs_bridge.mavlink.codec import parse_signing_key
 from gcs_bridge.mavlink.link import LinkError
 from gcs_bridge.mesh.config import MeshConfigError
@@ -72,12 +72,28 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="emulate the radio with this range in metres (SITL); "
         "default: the scenario's comm_radius_m; 0 turns emulation off",
     )
-    parser.add_argument("--radio-loss", type=float, default=0.0, help="emulated loss probability")
-    parser.add_argument("--radio-delay", type=float, default=0.0, help="emulated per-hop delay, s")
+    parser.add_argument(
+        "--radio-loss",
+        type=float,
+        default=None,
+        help="emulated loss probability (default: the scenario's sitl.radio_loss)",
+    )
+    parser.add_argument(
+        "--radio-delay",
+        type=float,
+        default=None,
+        metavar="S",
+        help="emulated per-hop delay in seconds (default: the scenario's sitl.radio_delay_s)",
+    )
     parser.add_argument(
         "--signing-key", metavar="HEX|@FILE", help="MAVLink 2 signing key (32 bytes)"
     )
-    parser.add_argument("--estimator", choices=METHODS, default="rrtstar")
+    parser.add_argument(
+        "--estimator",
+        choices=METHODS,
+        default="rrtstar",
+        help="path estimator for the costs and the flown paths (default: %(default)s)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -97,27 +113,23 @@ def run(args: argparse.Namespace) -> int:
         for s in specs:
             if s.uav_id not in known:
                 raise ValueError(f"UAV {s.uav_id} is not in {scenario.source}")
-        key = read_key(args.swarm_key, "--swarm-key")
+        key = read_key(args.swarm_key, "--swarm-key", min_size=16)
         signing = parse_signing_key(args.signing_key) if args.signing_key else None
-        rng_m = scenario.comm_radius_m if args.radio_range is None else args.radio_range
-        radio: dict[str, Any] = (
-            {"enabled": False}
-            if rng_m == 0
-            else {"radius_m": rng_m, "loss": args.radio_loss, "delay_s": args.radio_delay}
+        radio = scenario_radio(
+            scenario, range_m=args.radio_range, loss=args.radio_loss, delay_s=args.radio_delay
         )
         section = mesh_section(
             args.swarm, key, listen=args.zenoh_listen, connect=args.zenoh_connect, radio=radio
         )
+        config = BridgeConfig.from_scenario(scenario, section, estimator=args.estimator)
     except (ScenarioError, ValueError, OSError) as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
 
-    def printer(uid: int, event: str, data: Mapping[str, Any]) -> None:
-        if event != "telemetry":
-            print(
-                json.dumps({"t": round(time.time(), 3), "uav": uid, "event": event, **data}),
-                flush=True,
-            )
+    def printer(uid: int, event: Event) -> None:
+        if not isinstance(event, Telemetry):
+            line = {"t": round(event.at, 3), "uav": uid, **event.to_json()}
+            print(json.dumps(line), flush=True)
 
     async def main() -> None:
         stop = asyncio.Event()
@@ -125,13 +137,7 @@ def run(args: argparse.Namespace) -> int:
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, stop.set)
         await run_bridges(
-            scenario,
-            specs,
-            section,
-            stop=stop,
-            status=printer,
-            signing_key=signing,
-            estimator=args.estimator,
+            scenario, specs, config, stop=stop, status=printer, signing_key=signing
         )
 
     try:

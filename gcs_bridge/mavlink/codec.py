@@ -7,15 +7,13 @@ adapter (``link``) and tests pack and parse bytes, through :class:`Codec`.
 
 from __future__ import annotations
 
-import os
-
-os.environ["MAVLINK20"] = "1"  # must precede the pymavlink import (see NOTES.md)
-
 import functools
 from collections.abc import Callable
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
+
+from gcs_bridge.keys import read_key
 
 __all__ = [
     "GCS_COMPONENT_ID",
@@ -151,16 +149,4 @@ def signing_timestamp_from_unix(unix_s: float) -> int:
 
 def parse_signing_key(text: str) -> bytes:
     """A signing key from 64 hex digits or ``@FILE`` (raw 32 bytes or hex text)."""
-    if text.startswith("@"):
-        with open(text[1:], "rb") as f:
-            raw = f.read()
-        if len(raw) == 32:
-            return raw
-        text = raw.decode("ascii", errors="replace").strip()
-    try:
-        key = bytes.fromhex(text.strip())
-    except ValueError as exc:
-        raise ValueError("signing key must be 64 hex digits or @FILE") from exc
-    if len(key) != 32:
-        raise ValueError(f"signing key must be 32 bytes (64 hex digits), got {len(key)} bytes")
-    return key
+    return read_key(text, "signing key", size=32)

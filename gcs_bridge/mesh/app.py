@@ -19,7 +19,7 @@ from __future__ import annotations
 
 import asyncio
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Protocol
 
@@ -60,10 +60,18 @@ class BusHost:
     `kill(uav)` removes an agent as a crash would: it stops transmitting and
     receiving; with `token=True` the others also get an immediate DOWN, as
     Zenoh's liveliness would give them, otherwise they notice by timeout.
+    `emit(uav, out)` sends an output the harness got from an app some other
+    way (a vehicle's frame, say) and re-arms its timer; `after(uav)` runs
+    after every emit.
     """
 
     def __init__(
-        self, bus: VirtualBus, apps: dict[int, MeshApp], *, peer_timeout_s: float = 3.0
+        self,
+        bus: VirtualBus,
+        apps: dict[int, MeshApp],
+        *,
+        peer_timeout_s: float = 3.0,
+        after: Callable[[int], None] | None = None,
     ) -> None:
         if set(apps) != set(bus.cores):
             raise ValueError("one app per joined core")
@@ -73,11 +81,12 @@ class BusHost:
         self.events: dict[int, list[PeerEvent]] = {u: [] for u in apps}
         self._armed: dict[int, float | None] = {}
         self._mon_armed: dict[int, float | None] = {}
+        self.after = after
         bus.on_delivery = self._on_delivery
 
     def start(self) -> None:
         for uav, app in self.apps.items():
-            self._emit(uav, app.start(self.bus.now))
+            self.emit(uav, app.start(self.bus.now))
 
     def kill(self, uav: int, *, token: bool = True) -> None:
         del self.bus.cores[uav]
@@ -94,20 +103,22 @@ class BusHost:
         heard = mon.heard(d.envelope.origin, bus.now) + mon.heard(d.envelope.sender, bus.now)
         self._peer(uav, heard)
         if uav in self.apps:
-            self._emit(uav, self.apps[uav].on_delivery(d, bus.now))
+            self.emit(uav, self.apps[uav].on_delivery(d, bus.now))
         self._arm_monitor(uav)
 
     def _peer(self, uav: int, events: list[PeerEvent]) -> None:
         for ev in events:
             self.events[uav].append(ev)
             if uav in self.apps:
-                self._emit(uav, self.apps[uav].on_peer_event(ev, self.bus.now))
+                self.emit(uav, self.apps[uav].on_peer_event(ev, self.bus.now))
 
-    def _emit(self, uav: int, out: Sequence[Outgoing]) -> None:
+    def emit(self, uav: int, out: Sequence[Outgoing]) -> None:
         if uav not in self.apps:
             return
         for msg in out:
             self.bus.send(uav, msg.kind, msg.payload, relay=msg.relay)
+        if self.after is not None:
+            self.after(uav)
         self._arm(uav)
 
     def _arm(self, uav: int) -> None:
@@ -120,7 +131,7 @@ class BusHost:
             if uav not in self.apps or self._armed.get(uav) != t:
                 return  # superseded or dead
             self._armed[uav] = None
-            self._emit(uav, self.apps[uav].on_timer(self.bus.now))
+            self.emit(uav, self.apps[uav].on_timer(self.bus.now))
 
         self.bus.at(t, fire)
 
@@ -142,43 +153,64 @@ class BusHost:
         self.bus.at(t + 1e-9, poll)
 
 
-async def run_app(agent: MeshAgent, app: MeshApp, stop: asyncio.Event) -> None:
-    """Drive one app on one Zenoh-backed agent until `stop` is set.
+class AppRunner:
+    """Drive one app on one Zenoh-backed agent, on the event loop thread.
 
-    Deliveries and peer events go straight to the app on the event loop
-    thread (the agent's queues are bypassed while it runs); its timer is armed
-    with `loop.call_later`, as aioquic's adapter does.
+    Deliveries and peer events go straight to the app (the agent's queues
+    are bypassed while it runs); what the app returns is sent and its timer
+    re-armed with `loop.call_later`, as aioquic's asyncio adapter does.
+    `emit(out)` does the same for an output the host got from the app some
+    other way (a MAVLink frame, say), and `after` runs after every emit.
     """
-    loop = asyncio.get_running_loop()
-    clock = agent.clock
-    timer: asyncio.TimerHandle | None = None
 
-    def emit(out: Sequence[Outgoing]) -> None:
-        nonlocal timer
+    def __init__(
+        self, agent: MeshAgent, app: MeshApp, *, after: Callable[[], None] | None = None
+    ) -> None:
+        self.agent = agent
+        self.app = app
+        self.after = after
+        self.clock = agent.clock
+        self._loop = asyncio.get_running_loop()
+        self._timer: asyncio.TimerHandle | None = None
+
+    def start(self) -> None:
+        self.agent.set_handlers(
+            lambda d: self.emit(self.app.on_delivery(d, self.clock())),
+            lambda ev: self.emit(self.app.on_peer_event(ev, self.clock())),
+        )
+        self.emit(self.app.start(self.clock()))
+
+    def emit(self, out: Sequence[Outgoing]) -> None:
         for msg in out:
-            agent.send(msg.kind, msg.payload, relay=msg.relay)
-        if timer is not None:
-            timer.cancel()
-            timer = None
-        t = app.next_timer()
+            self.agent.send(msg.kind, msg.payload, relay=msg.relay)
+        if self.after is not None:
+            self.after()
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+        t = self.app.next_timer()
         if t is not None:
-            timer = loop.call_later(max(0.0, t - clock()), fire)
+            self._timer = self._loop.call_later(max(0.0, t - self.clock()), self._fire)
 
-    def fire() -> None:
-        t = app.next_timer()
-        if t is not None and clock() < t:
-            emit(())  # woke early against the app's clock: re-arm
+    def _fire(self) -> None:
+        t = self.app.next_timer()
+        if t is not None and self.clock() < t:
+            self.emit(())  # woke early against the app's clock: re-arm
         else:
-            emit(app.on_timer(clock()))
+            self.emit(self.app.on_timer(self.clock()))
 
-    agent.set_handlers(
-        lambda d: emit(app.on_delivery(d, clock())),
-        lambda ev: emit(app.on_peer_event(ev, clock())),
-    )
+    def close(self) -> None:
+        self.agent.set_handlers(None, None)
+        if self._timer is not None:
+            self._timer.cancel()
+            self._timer = None
+
+
+async def run_app(agent: MeshAgent, app: MeshApp, stop: asyncio.Event) -> None:
+    """Drive one app on one Zenoh-backed agent until `stop` is set."""
+    runner = AppRunner(agent, app)
     try:
-        emit(app.start(clock()))
+        runner.start()
         await stop.wait()
     finally:
-        agent.set_handlers(None, None)
-        if timer is not None:
-            timer.cancel()
+        runner.close()

@@ -74,13 +74,20 @@ class VirtualBus:
         for _ in range(max_events):
             if not self._queue or (until is not None and self._queue[0][0] > until):
                 break
-            t, _, action = heapq.heappop(self._queue)
-            self.now = t
-            action()
+            self.step()
         else:
             raise RuntimeError("bus did not settle within max_events")
         if until is not None:
             self.now = max(self.now, until)
+
+    def step(self) -> bool:
+        """Run the next scheduled action; False when there is none."""
+        if not self._queue:
+            return False
+        t, _, action = heapq.heappop(self._queue)
+        self.now = t
+        action()
+        return True
 
     def _apply(self, uav_id: int, step: Step) -> None:
         # Relay first, then let the layer above react (as the Zenoh adapter).

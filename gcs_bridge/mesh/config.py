@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 
+from gcs_bridge.keys import key_from_bytes
 from gcs_bridge.mesh.core import MeshConfig, RelayMode, RelayPolicy
 from gcs_bridge.mesh.envelope import DEFAULT_MAX_PAYLOAD, MeshError
 from gcs_bridge.mesh.radio import Radio, radio_from_config
@@ -182,21 +183,16 @@ def _load_key(section: Mapping[str, Any], fail: Any, base_dir: Path | None) -> b
             raw = path.read_bytes()
         except OSError as exc:
             raise fail(which, f"cannot read {path}: {exc.strerror}") from None
-        key = _maybe_hex(raw.strip()) or raw
+        key = key_from_bytes(raw)
     else:
         text = value if which == "key_hex" else os.environ.get(value)
         if text is None:
             raise fail(which, f"environment variable {value} is not set")
-        key = _maybe_hex(text.strip().encode()) or b""
-        if not key:
-            raise fail(which, "must be hexadecimal")
+        try:
+            key = bytes.fromhex(text.strip())
+        except ValueError:
+            raise fail(which, "must be hexadecimal") from None
     if len(key) < 16:
         raise fail(which, "key must be at least 16 bytes")
     return key
 
-
-def _maybe_hex(raw: bytes) -> bytes | None:
-    try:
-        return bytes.fromhex(raw.decode("ascii"))
-    except (UnicodeDecodeError, ValueError):
-        return None

@@ -1,24 +1,30 @@
 """The distributed replanning protocol of one agent (SPEC sections 4-6), sans-IO.
 
-`ReplanApp` is a `gcs_bridge.mesh.app.MeshApp`: it runs unchanged on the
-virtual bus (tests) and on Zenoh (bridges). Its only other input is
-`own(now)`, the agent's own state from its vehicle's telemetry; its outputs
-are mesh messages and `Action`s for the vehicle (a new task and path, or exit).
+`ReplanProtocol` takes four inputs, each with the time `now`: `update(own)`,
+the agent's own state (pushed once per telemetry update by the agent core),
+`on_delivery` (a mesh message), `on_peer_event` (a peer up or down) and
+`on_timer`; each returns an `Output`: the mesh messages to send, the
+`Action`s for the vehicle side (a new task, or exit) and the typed events
+(`gcs_bridge.events`) to report. `next_timer()` says when `on_timer` is
+wanted. Messages are the typed structs of `gcs_bridge.replan.messages`; an
+undecodable or invalid payload is dropped, counted and logged.
 
 How agreement is reached (no central computer, no global view):
 
-1. BEACON (hop 0, every `beacon_period_s`): id, evaluation position and its
-   velocity, health, task. Each agent's communication circle is the set of
-   agents it hears directly whose evaluation position, carried forward from
-   their last beacon, is within R now and still `link_horizon_s` later (or
-   the scenario's links).
+1. BEACON (hop 0, every `beacon_period_s`): evaluation position and its
+   velocity, health, task. Each agent's communication circle comes from the
+   beacons it hears (`gcs_bridge.replan.neighbours`) or the scenario's links.
 2. REQUEST (relayed once): a UAV that cannot do its task sends its level, its
-   circle (ids), position and task, twice for loss. Every agent that hears a
-   request collects requests for `request_window_s`, then runs the same
-   `planners.division.divide` on what it heard and so decides locally which
-   centre survives and which one it joins.
-3. JOIN (relayed once, resent until answered): a member sends its state (fault,
-   level, range, task, position) to its centre; absorbed centres join too.
+   circle (ids), position and task. Every agent that hears a request collects
+   requests until none came for `request_window_s` (at most
+   `collect_max_s`), then runs the same `planners.division.divide` on what
+   it heard and so decides locally which centre survives and which one it
+   joins. A centre sends its request again every `retry_s` while it is
+   collecting (`request_copies` in all) and while UAVs it expects have not
+   joined: a member that missed it (one lost reception, when the centre is
+   its only path) still joins within the window.
+3. JOIN (relayed once, resent until answered): a member sends its state to
+   its centre; absorbed centres join too.
 4. ROSTER (centre, resent): the members and their original tasks. The centre
    waits until every UAV it expects has joined or `join_window_s` ends; it
    keeps joins heard before it divided, and stops waiting for a UAV that is
@@ -39,6 +45,10 @@ exclusion is consistent. The members of a centre that goes down divide
 again on the living requests. Every wait is bounded; a session that times out
 falls back to the current missions. A fault during a session is handled by a
 new session afterwards (a new epoch), never mixed into the running one.
+
+A session's phases and the moves between them are one table (`NEXT_PHASES`,
+with each phase's deadline and resend rule in `_TIMING`); a move the table
+does not allow is a bug here and raises `ProtocolStateError`.
 """
 
 from __future__ import annotations
@@ -47,30 +57,55 @@ import hashlib
 import json
 import logging
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections import Counter
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field, replace
 from enum import Enum
-from typing import Any
+from typing import Final
 
+from msgspec.structs import replace as struct_replace
+
+from gcs_bridge.events import (
+    AcksCounted,
+    AllocationAgreed,
+    CentreLost,
+    Event,
+    FaultDetected,
+    RequestSent,
+    SessionClosed,
+    SubsystemChosen,
+    SubsystemFormed,
+)
 from gcs_bridge.mesh.app import Outgoing
 from gcs_bridge.mesh.core import Delivery
 from gcs_bridge.mesh.liveliness import PeerEvent, PeerState
+from gcs_bridge.replan.messages import (
+    Ack,
+    Beacon,
+    Estimate,
+    Estimates,
+    Inputs,
+    Join,
+    MemberState,
+    Message,
+    Request,
+    Roster,
+    Sid,
+    WireError,
+    decode,
+    encode,
+    from_estimate,
+    kind_of,
+    to_estimate,
+    wire_point,
+)
+from gcs_bridge.replan.neighbours import NeighbourTable
 from planners.allocation import AllocationResult
 from planners.division import Topology, divide
-from planners.model import FaultType, Level, PathEstimate, Point, Scenario, Task, Uav, distance
+from planners.model import FaultType, Level, PathEstimate, Point, Scenario, Task
 from planners.pipeline import Estimator, allocate, build_problem, path_cost_raw
 
 log = logging.getLogger(__name__)
-
-BEACON, REQUEST, JOIN, ROSTER, ESTIMATES, INPUTS, ACK = (
-    "beacon",
-    "request",
-    "join",
-    "roster",
-    "estimates",
-    "inputs",
-    "ack",
-)
 
 
 @dataclass(frozen=True)
@@ -92,7 +127,6 @@ class ProtocolConfig:
     """Timing of the protocol, in seconds of the agent's clock."""
 
     beacon_period_s: float = 0.25
-    check_period_s: float = 0.05  # how often the agent looks at its own vehicle's state
     neighbour_timeout_s: float = 2.0  # a neighbour not heard for this long is gone
     # Collect requests until none came for request_window_s (> 2 hops of
     # delay), at most collect_max_s: faults that strike together are detected
@@ -104,16 +138,14 @@ class ProtocolConfig:
     ack_window_s: float = 2.0  # centre: resend inputs until acked or this ends
     member_timeout_s: float = 6.0  # member: give up a session after this
     retry_s: float = 0.25  # resend period of unanswered messages
-    request_copies: int = 2  # a request is sent this many times, retry_s apart
+    request_copies: int = 2  # sent this many times while collecting, retry_s apart
     # A neighbour counts in the circle only if it is within R now and still
-    # is `link_horizon_s` later (both carried forward at their velocities):
-    # a link that breaks before the session ends loses the member's join or
-    # estimates, and the subsystem then waits out a window without it.
+    # is `link_horizon_s` later (see gcs_bridge.replan.neighbours).
     link_horizon_s: float = 1.0
 
     def scaled(self, k: float) -> ProtocolConfig:
-        """Every wait (not the beacon or check periods) times `k`: many agents
-        sharing a few cores answer later than one agent per computer would."""
+        """Every wait (not the beacon period) times `k`: many agents sharing a
+        few cores answer later than one agent per computer would."""
         return replace(
             self,
             neighbour_timeout_s=max(self.neighbour_timeout_s, 4 * self.beacon_period_s),
@@ -129,7 +161,6 @@ class ProtocolConfig:
 
 
 class Phase(Enum):
-    IDLE = "idle"
     COLLECT = "collect"  # gathering requests
     GATHER = "gather"  # centre: waiting for joins
     ESTIMATE = "estimate"  # centre: waiting for estimates
@@ -138,339 +169,347 @@ class Phase(Enum):
     ROSTERED = "rostered"  # member: waiting for inputs
 
 
+# The moves a session may make. A member whose centre died divides again,
+# so it may become a centre (GATHER) or join another (JOINED) from either
+# member phase. Closing a session is allowed from every phase.
+NEXT_PHASES: Final[Mapping[Phase, frozenset[Phase]]] = {
+    Phase.COLLECT: frozenset({Phase.GATHER, Phase.JOINED}),
+    Phase.GATHER: frozenset({Phase.ESTIMATE}),
+    Phase.ESTIMATE: frozenset({Phase.CONFIRM}),
+    Phase.CONFIRM: frozenset(),
+    Phase.JOINED: frozenset({Phase.ROSTERED, Phase.GATHER, Phase.JOINED}),
+    Phase.ROSTERED: frozenset({Phase.GATHER, Phase.JOINED}),
+}
+
+
+class ProtocolStateError(RuntimeError):
+    """A session move `NEXT_PHASES` does not allow: a bug in this agent, not the peer's."""
+
+
 @dataclass(frozen=True)
 class Action:
     """What the vehicle side must do after an allocation."""
 
     task: int | None  # None: exit (land or return)
     changed: bool
-    estimate: PathEstimate | None  # the estimate to the new task, when changed
+    # The estimate the allocation used for the new task (waypoints from the
+    # evaluation position), so the vehicle side refines it instead of
+    # estimating the same path again.
+    path: PathEstimate | None = None
 
 
 @dataclass(frozen=True)
-class Event:
-    name: str  # fault_detected, request_sent, subsystem_formed, allocation_agreed, ...
-    at: float
-    data: Mapping[str, Any] = field(default_factory=dict)
+class Output:
+    send: tuple[Outgoing, ...] = ()
+    actions: tuple[Action, ...] = ()
+    events: tuple[Event, ...] = ()
 
 
 @dataclass
 class _Session:
-    sid: tuple[int, int] | None = None  # (centre, request number) of the subsystem
-    opened_at: float = 0.0
+    opened_at: float
+    deadline: float
+    sid: Sid | None = None
     phase: Phase = Phase.COLLECT
-    deadline: float = 0.0
     next_retry: float = math.inf
-    requests: dict[int, dict[str, Any]] = field(default_factory=dict)  # centre -> request
-    joins: dict[int, dict[str, Any]] = field(default_factory=dict)  # centre: uav -> state
-    early_joins: dict[int, dict[str, Any]] = field(default_factory=dict)  # heard in COLLECT
+    requests: dict[int, Request] = field(default_factory=dict)  # centre -> request
+    joins: dict[int, MemberState] = field(default_factory=dict)  # centre: uav -> state
+    early_joins: dict[int, MemberState] = field(default_factory=dict)  # heard in COLLECT
     elsewhere: set[int] = field(default_factory=set)  # in another centre's roster
     expected: frozenset[int] = frozenset()
-    roster: dict[str, Any] | None = None
-    estimates: dict[int, dict[str, list[float]]] = field(default_factory=dict)
-    inputs: dict[str, Any] | None = None
+    roster: Roster | None = None
+    estimates: dict[int, dict[int, Estimate]] = field(default_factory=dict)
+    paths: dict[int, PathEstimate] = field(default_factory=dict)  # own estimates, by task
+    inputs: Inputs | None = None
     acks: dict[int, str] = field(default_factory=dict)
     digest: str | None = None
-    my_request_copies_left: int = 0
+    request_copies_left: int = 0
 
 
-def _dump(obj: Any) -> bytes:
-    return json.dumps(obj, separators=(",", ":"), sort_keys=True).encode()
-
-
-def digest_of(assignment: Mapping[int, int | None]) -> str:
-    return hashlib.sha256(_dump([[k, v] for k, v in sorted(assignment.items())])).hexdigest()[:16]
-
-
-def _uav_from(state: Mapping[str, Any], scenario: Scenario) -> Uav:
-    ftype = FaultType(state["fault"]) if state["fault"] else None
-    level = Level(state["level"])
-    rng = math.inf if state["range"] is None else float(state["range"])
-    return Uav(
-        int(state["id"]),
-        (float(state["pos"][0]), float(state["pos"][1])),
-        state["task"],
-        level,
-        ftype,
-        rng,
-        scenario.params.reliability[level],
+def member_of(uav_id: int, own: OwnState) -> MemberState:
+    """An agent's own state as it tells the others (and builds its `Uav` from)."""
+    return MemberState(
+        id=uav_id,
+        pos=wire_point(own.position),
+        task=own.task,
+        fault=own.fault_type,
+        level=own.level,
+        range_m=own.range_m if math.isfinite(own.range_m) else None,
     )
 
 
-class ReplanApp:
+def digest_of(assignment: Mapping[int, int | None]) -> str:
+    data = json.dumps([[k, v] for k, v in sorted(assignment.items())], separators=(",", ":"))
+    return hashlib.sha256(data.encode()).hexdigest()[:16]
+
+
+def _out(message: Message, relay: bool = True) -> Outgoing:
+    return Outgoing(kind_of(message), encode(message), relay=relay)
+
+
+class ReplanProtocol:
     """One agent's protocol state; see the module docstring for the messages."""
 
     def __init__(
         self,
         uav_id: int,
         scenario: Scenario,
-        own: Callable[[float], OwnState],
         estimate: Estimator,
         config: ProtocolConfig | None = None,
     ) -> None:
         self.uav_id = uav_id
         self.scenario = scenario
-        self.own = own
         self.estimate = estimate
         self.config = config or ProtocolConfig()
         self.tasks: dict[int, Task] = {t.id: t for t in scenario.tasks}
-        # id -> (position, velocity, heard at), from the neighbour's last beacon
-        self.neighbours: dict[int, tuple[Point, Point, float]] = {}
+        self.neighbours = NeighbourTable(
+            scenario.comm_radius_m, self.config.neighbour_timeout_s, self.config.link_horizon_s
+        )
+        self.own: OwnState | None = None  # None until the first update: not yet in the swarm
         self.down: set[int] = set()
         self.session: _Session | None = None
-        self.resolved: set[tuple[int, int]] = set()  # request ids already handled
-        self.pending: dict[int, dict[str, Any]] = {}  # requests heard while busy
-        self.actions: list[Action] = []
-        self.events: list[Event] = []
-        self.results: list[AllocationResult] = []  # allocations this agent computed
-        self.last_inputs: dict[str, Any] | None = None
+        self.resolved: set[Sid] = set()  # request ids already handled
+        self.pending: dict[int, Request] = {}  # requests heard while busy
+        self.dropped: Counter[str] = Counter()  # invalid messages, by kind
         self._request_no = 0
-        self._seen: tuple[str, int] | None = None  # the fault state already handled
-        self._asked_with: tuple[int, list[float]] | None = None  # own task, [length, cost]
-        self._next_beacon = 0.0
-        self._next_check = 0.0
-        self._my_request: dict[str, Any] | None = None
-        self._last_ack: tuple[tuple[int, int], str] | None = None  # to re-ack lost acks
+        self._seen: tuple[FaultType, Level] | None = None  # the fault state already handled
+        # own task -> (estimate, cost) that made this UAV ask, kept for the epoch
+        self._asked_with: tuple[int, PathEstimate, float] | None = None
+        self._next_beacon = math.inf
+        self._my_request: Request | None = None
+        self._last_ack: Ack | None = None  # to re-ack when our ack was lost
+        self._send: list[Outgoing] = []
+        self._actions: list[Action] = []
+        self._events: list[Event] = []
 
-    # -- MeshApp interface ------------------------------------------------------
+    # -- inputs --------------------------------------------------------------------------
 
-    def start(self, now: float) -> Sequence[Outgoing]:
-        self._next_beacon = self._next_check = now
-        return self.on_timer(now)
+    def update(self, own: OwnState, now: float) -> Output:
+        """The agent's own state changed (a telemetry update): the only way in for it."""
+        first = self.own is None
+        self.own = own
+        if first:
+            self._beacon(now)
+        self._check_own(now)
+        return self._flush()
 
     def next_timer(self) -> float | None:
-        times = [self._next_beacon, self._next_check]
+        if self.own is None:
+            return None
         s = self.session
-        if s is not None:
-            times += [s.deadline, s.next_retry]
-        return min(times)
+        if s is None:
+            return self._next_beacon
+        return min(self._next_beacon, s.deadline, s.next_retry)
 
-    def on_peer_event(self, event: PeerEvent, now: float) -> Sequence[Outgoing]:
+    def on_timer(self, now: float) -> Output:
+        if self.own is None:
+            return Output()
+        if now >= self._next_beacon:
+            self._beacon(now)
+        s = self.session
+        if s is not None and now >= s.next_retry:
+            self._retry(s, now)
+        if s is not None and self.session is s and now >= s.deadline:
+            self._deadline(s, now)
+        return self._flush()
+
+    def on_peer_event(self, event: PeerEvent, now: float) -> Output:
         if event.state is not PeerState.DOWN:
             self.down.discard(event.peer)
-            return ()
+            return Output()
         self.down.add(event.peer)
-        self.neighbours.pop(event.peer, None)
+        self.neighbours.forget(event.peer)
         s = self.session
-        if s is None or s.sid is None:
-            return ()  # still collecting: the division leaves the dead out
+        if self.own is None or s is None or s.sid is None:
+            return Output()  # still collecting: the division leaves the dead out
         if s.sid[0] == event.peer and s.phase in (Phase.JOINED, Phase.ROSTERED):
             # Our centre died: divide again on the requests of the living and
             # join the centre that rule gives, rather than time out.
             log.info("U%d: centre U%d is down, dividing again", self.uav_id, event.peer)
-            self.events.append(Event("centre_lost", now, {"centre": event.peer}))
+            self._event(CentreLost(at=now, centre=event.peer))
             s.sid, s.roster = None, None
             s.estimates.clear()
-            return self._divide(s, now)
-        if s.sid[0] == self.uav_id and s.phase is Phase.GATHER and event.peer in s.expected:
+            self._divide(s, now)
+        elif s.sid[0] == self.uav_id and s.phase is Phase.GATHER and event.peer in s.expected:
             s.expected = s.expected - {event.peer}
-            return self._maybe_roster(s, now)
-        if s.sid[0] == self.uav_id and s.phase is Phase.ESTIMATE:
-            return self._maybe_inputs(s, now)  # a dead member's estimates will not come
-        return ()
+            self._maybe_roster(s, now)
+        elif s.sid[0] == self.uav_id and s.phase is Phase.ESTIMATE:
+            self._maybe_inputs(s, now)  # a dead member's estimates will not come
+        return self._flush()
 
-    def on_timer(self, now: float) -> Sequence[Outgoing]:
-        out: list[Outgoing] = []
-        if now >= self._next_beacon:
-            out += self._beacon(now)
-            self._next_beacon = now + self.config.beacon_period_s
-        if now >= self._next_check:
-            out += self._check_own(now)
-            self._next_check = now + self.config.check_period_s
-        if self.session is None and self.pending:
-            self._open_session(now)  # requests heard while busy: the next epoch
-        s = self.session
-        if s is not None and now >= s.next_retry:
-            out += self._retry(s, now)
-        if s is not None and self.session is s and now >= s.deadline:
-            out += self._deadline(s, now)
+    def on_delivery(self, delivery: Delivery, now: float) -> Output:
+        if self.own is None:
+            return Output()  # not in the swarm yet
+        try:
+            message = decode(delivery.kind, delivery.payload)
+        except WireError as exc:
+            # Authenticated peers run this same code, so an invalid message
+            # is a bug or a version mismatch: drop it, never crash the agent.
+            self.dropped[delivery.kind] += 1
+            log.warning("U%d: bad message from U%d: %s", self.uav_id, delivery.origin, exc)
+            return Output()
+        match message:
+            case Beacon():
+                self._on_beacon(delivery, message, now)
+            case Request():
+                self._on_request(delivery, message, now)
+            case Join():
+                self._on_join(delivery, message, now)
+            case Roster():
+                self._on_roster(delivery, message, now)
+            case Estimates():
+                self._on_estimates(delivery, message, now)
+            case Inputs():
+                self._on_inputs(delivery, message, now)
+            case Ack():
+                self._on_ack(delivery, message, now)
+        return self._flush()
+
+    # -- output ----------------------------------------------------------------------------
+
+    def _flush(self) -> Output:
+        out = Output(tuple(self._send), tuple(self._actions), tuple(self._events))
+        self._send.clear()
+        self._actions.clear()
+        self._events.clear()
         return out
 
-    def on_delivery(self, delivery: Delivery, now: float) -> Sequence[Outgoing]:
-        try:
-            body = json.loads(delivery.payload)
-        except ValueError:
-            log.warning("U%d: undecodable %s from U%d", self.uav_id, delivery.kind, delivery.origin)
-            return ()
-        if not isinstance(body, dict):
-            return ()
-        handler = {
-            BEACON: self._on_beacon,
-            REQUEST: self._on_request,
-            JOIN: self._on_join,
-            ROSTER: self._on_roster,
-            ESTIMATES: self._on_estimates,
-            INPUTS: self._on_inputs,
-            ACK: self._on_ack,
-        }.get(delivery.kind)
-        if handler is None:
-            return ()
-        try:
-            return handler(delivery, body, now)
-        except (KeyError, TypeError, ValueError) as exc:
-            # Authenticated peers run this same code, so a malformed body is a
-            # bug or a version mismatch: drop it, never crash the agent.
-            log.warning(
-                "U%d: bad %s from U%d: %r", self.uav_id, delivery.kind, delivery.origin, exc
-            )
-            return ()
+    def _event(self, event: Event) -> None:
+        self._events.append(event)
 
-    # -- own state and beacons ----------------------------------------------------
+    # -- own state and beacons ----------------------------------------------------------
 
-    def _state_dict(self, now: float) -> dict[str, Any]:
-        st = self.own(now)
-        return {
-            "id": self.uav_id,
-            "pos": [st.position[0], st.position[1]],
-            "task": st.task,
-            "fault": st.fault_type.value if st.fault_type else None,
-            "level": int(st.level),
-            "range": None if math.isinf(st.range_m) else st.range_m,
-        }
+    def _own(self) -> OwnState:
+        assert self.own is not None, "no own state yet"
+        return self.own
 
-    def _beacon(self, now: float) -> list[Outgoing]:
-        vx, vy = self.own(now).velocity
-        return [Outgoing(BEACON, _dump({**self._state_dict(now), "vel": [vx, vy]}))]
+    def member_state(self) -> MemberState:
+        return member_of(self.uav_id, self._own())
 
-    def _on_beacon(self, d: Delivery, body: dict[str, Any], now: float) -> list[Outgoing]:
-        if d.envelope.hop == 0 and body["id"] == d.origin:
-            vel = body.get("vel") or (0.0, 0.0)
-            self.neighbours[d.origin] = (
-                (float(body["pos"][0]), float(body["pos"][1])),
-                (float(vel[0]), float(vel[1])),
-                now,
-            )
-        return []
+    def _beacon(self, now: float) -> None:
+        vx, vy = self._own().velocity
+        self._send.append(_out(Beacon(self.member_state(), (vx, vy)), relay=False))
+        self._next_beacon = now + self.config.beacon_period_s
 
-    def neighbour_positions(self, now: float) -> dict[int, Point]:
-        """Neighbours heard within `neighbour_timeout_s`, carried forward to `now`.
-
-        A beacon is up to a period old, and a sped-up vehicle covers tens of
-        metres in that time: judged from the beacon's own position, a UAV
-        near R would be counted in a circle while the radio, which judges
-        the positions at transmission, no longer lets it hear the request.
-        """
-        out = {}
-        for i, ((x, y), (vx, vy), heard) in self.neighbours.items():
-            age = now - heard
-            if age <= self.config.neighbour_timeout_s:
-                out[i] = (x + vx * age, y + vy * age)
-        return out
+    def _on_beacon(self, d: Delivery, b: Beacon, now: float) -> None:
+        if d.envelope.hop == 0 and b.state.id == d.origin and b.state.pos is not None:
+            self.neighbours.heard(d.origin, b.state.pos, b.vel, now)
 
     def circle(self, now: float) -> frozenset[int]:
         """UAVs in this agent's communication circle at the evaluation time."""
         links = self.scenario.links
         if links is not None:
             return frozenset(links.get(self.uav_id, frozenset()) - self.down)
-        own = self.own(now)
-        (x, y), (vx, vy) = own.position, own.velocity
-        h = self.config.link_horizon_s
-        later = (x + vx * h, y + vy * h)
-        r = self.scenario.comm_radius_m
-        out = set()
-        for i, p in self.neighbour_positions(now).items():
-            if distance(p, own.position) > r:
-                continue
-            pvx, pvy = self.neighbours[i][1]
-            if distance((p[0] + pvx * h, p[1] + pvy * h), later) <= r:
-                out.add(i)
-        return frozenset(out)
+        own = self._own()
+        return self.neighbours.circle(own.position, own.velocity, now)
 
-    def _own_uav(self, now: float) -> Uav:
-        return _uav_from(self._state_dict(now), self.scenario)
-
-    def _needs_replan(self, now: float) -> bool:
-        st = self.own(now)
+    def _needs_replan(self) -> bool:
+        st = self._own()
         if st.fault_type is FaultType.NF:
             return True
         if st.fault_type is FaultType.AF and st.task is not None:
-            est = self.estimate(self._own_uav(now), self.tasks[st.task])
+            est = self.estimate(self.member_state().to_uav(self.scenario.params),
+                                self.tasks[st.task])
             # Kept for this epoch's estimates: the allocation must judge the
             # task with the same estimate that made this UAV ask (a later one,
             # from further along, may say the task is reachable after all).
-            self._asked_with = (st.task, [est.length_m, path_cost_raw(est, self.scenario)])
+            self._asked_with = (st.task, est, path_cost_raw(est, self.scenario))
             return est.length_m > st.range_m
         return False
 
-    def _check_own(self, now: float) -> list[Outgoing]:
+    def _check_own(self, now: float) -> None:
         """Request replanning once per fault state (type, level) that leaves the task undoable.
 
         A task given by an allocation is trusted: the allocation checked it
         against the range at the evaluation position, and re-checking it from
         each new position would start epochs on estimation noise alone.
         """
-        st = self.own(now)
+        st = self._own()
         if st.fault_type is None:
             self._seen = None
-            return []
-        fault = (st.fault_type.value, int(st.level))
+            return
+        fault = (st.fault_type, st.level)
         if fault == self._seen:
-            return []
+            return
         if self.session is not None and self.session.phase is not Phase.COLLECT:
-            return []  # a new epoch after the running session ends
+            return  # a new epoch after the running session ends (`_close` looks again)
         self._seen = fault
-        self.events.append(Event("fault_detected", now, {"fault": fault[0], "level": fault[1]}))
-        if not self._needs_replan(now):
-            return []
+        self._event(FaultDetected(at=now, fault=fault[0].value, level=int(fault[1])))
+        if not self._needs_replan():
+            return
         self._request_no += 1
-        self._my_request = {
-            "rid": [self.uav_id, self._request_no],
-            "level": int(st.level),
-            "circle": sorted(self.circle(now)),
-            "pos": list(st.position),
-            "task": st.task,
-        }
+        self._my_request = Request(
+            rid=(self.uav_id, self._request_no),
+            level=st.level,
+            circle=tuple(sorted(self.circle(now))),
+            pos=wire_point(st.position),
+            task=st.task,
+        )
         s = self._open_session(now)
         s.requests[self.uav_id] = self._my_request
         self._extend_collection(s, now)
-        s.my_request_copies_left = self.config.request_copies - 1
+        s.request_copies_left = self.config.request_copies - 1
         s.next_retry = now + self.config.retry_s
-        self.events.append(
-            Event(
-                "request_sent",
-                now,
-                {
-                    "circle": self._my_request["circle"],
-                    "task": st.task,
-                    "estimate": self._asked_with[1] if self._asked_with else None,
-                },
+        asked = self._asked_with
+        self._event(
+            RequestSent(
+                at=now,
+                circle=self._my_request.circle,
+                task=st.task,
+                estimate=(asked[1].length_m, asked[2]) if asked is not None else None,
             )
         )
-        return [Outgoing(REQUEST, _dump(self._my_request), relay=True)]
+        self._send.append(_out(self._my_request))
 
-    # -- sessions ---------------------------------------------------------------------
+    # -- sessions ---------------------------------------------------------------------------
 
     def _open_session(self, now: float) -> _Session:
         if self.session is None:
             self.session = _Session(opened_at=now, deadline=now + self.config.request_window_s)
-            for c, req in self.pending.items():
-                self.session.requests[c] = req
+            self.session.requests.update(self.pending)
             self.pending.clear()
         return self.session
 
+    def _enter(self, s: _Session, phase: Phase, now: float) -> None:
+        """Move the session to `phase` (the table's rule), with that phase's timers."""
+        if phase not in NEXT_PHASES[s.phase]:
+            raise ProtocolStateError(f"U{self.uav_id}: session {s.phase.value} -> {phase.value}")
+        s.phase = phase
+        window, resend = _TIMING[phase]
+        if window is not None:
+            s.deadline = now + getattr(self.config, window)
+        s.next_retry = now + self.config.retry_s if resend else math.inf
+
     def _close(self, now: float, outcome: str) -> None:
         s = self.session
-        if s is not None:
-            for req in s.requests.values():
-                self.resolved.add((int(req["rid"][0]), int(req["rid"][1])))
-            self.events.append(Event("session_closed", now, {"outcome": outcome, "sid": s.sid}))
+        if s is None:
+            return
+        for req in s.requests.values():
+            self.resolved.add(req.rid)
+        self._event(SessionClosed(at=now, outcome=outcome, sid=s.sid))
         self.session = None
         self._my_request = None
         self._asked_with = None
+        # The next epoch: a fault of our own that came during the session, and
+        # the requests heard meanwhile (but not those this session handled).
+        self._check_own(now)
+        self.pending = {c: r for c, r in self.pending.items() if r.rid not in self.resolved}
+        if self.pending:
+            self._open_session(now)
 
-    def _on_request(self, d: Delivery, body: dict[str, Any], now: float) -> list[Outgoing]:
-        rid = (int(body["rid"][0]), int(body["rid"][1]))
-        if rid[0] != d.origin or rid in self.resolved:
-            return []
+    def _on_request(self, d: Delivery, r: Request, now: float) -> None:
+        if r.rid[0] != d.origin or r.rid in self.resolved:
+            return
         s = self.session
         if s is None or s.phase is Phase.COLLECT:
+            known = s.requests.get(r.rid[0]) if s is not None else None
+            if known is not None and known.rid == r.rid:
+                return  # a copy of one we have
             s = self._open_session(now)
-            s.requests[rid[0]] = body
+            s.requests[r.rid[0]] = r
             self._extend_collection(s, now)
-
-        else:
-            self.pending[rid[0]] = body  # next epoch
-        return []
+        elif not r.again and all(q.rid != r.rid for q in s.requests.values()):
+            self.pending[r.rid[0]] = r  # a new fault while busy: the next epoch
 
     def _extend_collection(self, s: _Session, now: float) -> None:
         """A new request (heard or our own) keeps the collection open a little."""
@@ -479,217 +518,187 @@ class ReplanApp:
             max(s.deadline, now + cfg.request_window_s), s.opened_at + cfg.collect_max_s
         )
 
-    def _retry(self, s: _Session, now: float) -> list[Outgoing]:
-        cfg = self.config
-        s.next_retry = now + cfg.retry_s
-        if s.phase is Phase.COLLECT and s.my_request_copies_left > 0 and self._my_request:
-            s.my_request_copies_left -= 1
-            return [Outgoing(REQUEST, _dump(self._my_request), relay=True)]
-        if s.phase is Phase.JOINED and s.sid is not None:
-            return [self._join_msg(s, now)]
-        if s.phase is Phase.ROSTERED and s.roster is not None:
-            return [self._estimates_msg(s, now)]
-        if s.phase is Phase.ESTIMATE and s.roster is not None:
-            return [Outgoing(ROSTER, _dump(s.roster), relay=True)]
-        if s.phase is Phase.CONFIRM and s.inputs is not None:
-            return [Outgoing(INPUTS, _dump(s.inputs), relay=True)]
+    def _retry(self, s: _Session, now: float) -> None:
+        s.next_retry = now + self.config.retry_s
         if s.phase is Phase.COLLECT:
-            s.next_retry = math.inf
-        return []
+            if s.request_copies_left > 0 and self._my_request is not None:
+                s.request_copies_left -= 1
+                self._send.append(_out(struct_replace(self._my_request, again=True)))
+            else:
+                s.next_retry = math.inf
+        elif s.phase is Phase.GATHER:
+            if s.expected - set(s.joins) and self._my_request is not None:
+                self._send.append(_out(struct_replace(self._my_request, again=True)))
+        elif s.phase is Phase.JOINED:
+            self._send.append(self._join_msg(s))
+        elif s.phase is Phase.ROSTERED:
+            self._send.append(self._estimates_msg(s))
+        elif s.phase is Phase.ESTIMATE and s.roster is not None:
+            self._send.append(_out(s.roster))
+        elif s.phase is Phase.CONFIRM and s.inputs is not None:
+            self._send.append(_out(s.inputs))
 
-    def _deadline(self, s: _Session, now: float) -> list[Outgoing]:
+    def _deadline(self, s: _Session, now: float) -> None:
         if s.phase is Phase.COLLECT:
-            return self._divide(s, now)
-        if s.phase is Phase.GATHER:
-            return self._send_roster(s, now)
-        if s.phase is Phase.ESTIMATE:
-            return self._send_inputs(s, now)
-        if s.phase is Phase.CONFIRM:
+            self._divide(s, now)
+        elif s.phase is Phase.GATHER:
+            self._send_roster(s, now)
+        elif s.phase is Phase.ESTIMATE:
+            self._send_inputs(s, now)
+        elif s.phase is Phase.CONFIRM:
+            members = len(s.inputs.members) if s.inputs else 0
             agreed = sum(1 for v in s.acks.values() if v == s.digest)
-            self.events.append(
-                Event(
-                    "acks",
-                    now,
-                    {"agreed": agreed, "members": len(s.inputs["members"]) if s.inputs else 0},
-                )
-            )
-            self._close(
-                now,
-                "confirmed"
-                if s.inputs and agreed == len(s.inputs["members"])
-                else "partially_confirmed",
-            )
-            return []
-        # member phases: the centre went silent
-        log.warning("U%d: session %s timed out in %s", self.uav_id, s.sid, s.phase.value)
-        self._close(now, f"timeout_{s.phase.value}")
-        return []
+            self._event(AcksCounted(at=now, agreed=agreed, members=members))
+            self._close(now, "confirmed" if agreed == members else "partially_confirmed")
+        else:  # a member phase: the centre went silent
+            log.warning("U%d: session %s timed out in %s", self.uav_id, s.sid, s.phase.value)
+            self._close(now, f"timeout_{s.phase.value}")
 
-    # -- division -------------------------------------------------------------------
+    # -- division ---------------------------------------------------------------------------
 
-    def _divide(self, s: _Session, now: float) -> list[Outgoing]:
+    def _divide(self, s: _Session, now: float) -> None:
         """Run the reference division on the requests heard; decide this agent's role."""
         reqs = {c: r for c, r in s.requests.items() if c not in self.down}
         if not reqs:
             self._close(now, "no_request")
-            return []
+            return
         # The circles as their centres sent them: `down` also holds peers
         # merely out of radio range for a while, which differs from agent to
         # agent, and every agent must divide on the same lists.
-        circle = {c: frozenset(r["circle"]) for c, r in reqs.items()}
+        circle = {c: frozenset(r.circle) for c, r in reqs.items()}
         # A link is symmetric: two moving centres measure their distance from
         # beacons of different ages, and near R one may count the other while
         # the other does not. Every agent closes the same lists the same way.
         for m, r in reqs.items():
-            for n in r["circle"]:
+            for n in r.circle:
                 if n in circle and m not in circle[n]:
                     circle[n] = circle[n] | {m}
         # Positions break ties between centres: neighbours' from beacons, the
         # centres' from their requests, ours from our own state.
-        positions = self.neighbour_positions(now)
-        positions.update({c: (r["pos"][0], r["pos"][1]) for c, r in reqs.items()})
-        positions[self.uav_id] = self.own(now).position
+        positions = self.neighbours.positions(now)
+        positions.update({c: r.pos for c, r in reqs.items() if r.pos is not None})
+        own = wire_point(self._own().position)
+        if own is not None:
+            positions[self.uav_id] = own
         if self.uav_id not in circle:
             circle[self.uav_id] = self.circle(now)
         subs = divide(
-            Topology(circle, positions), sorted(reqs), {c: int(r["level"]) for c, r in reqs.items()}
+            Topology(circle, positions), sorted(reqs), {c: int(r.level) for c, r in reqs.items()}
         )
         mine = next((sub for sub in subs if self.uav_id in sub.members), None)
         if mine is None:
             self._close(now, "not_involved")
-            return []
-        s.sid = (mine.centre, int(reqs[mine.centre]["rid"][1]))
-        cfg = self.config
-        self.events.append(
-            Event("subsystem_chosen", now, {"centre": mine.centre, "heard": sorted(reqs)})
-        )
+            return
+        s.sid = (mine.centre, reqs[mine.centre].rid[1])
+        self._event(SubsystemChosen(at=now, centre=mine.centre, heard=tuple(sorted(reqs))))
         if mine.centre == self.uav_id:
             # Expect every UAV that the same rule, on our beacon table, puts here.
             s.expected = frozenset(mine.members) - s.elsewhere - self.down
             s.joins.update(s.early_joins)
-            s.joins[self.uav_id] = self._state_dict(now)
-            s.phase = Phase.GATHER
-            s.deadline = now + cfg.join_window_s
-            s.next_retry = math.inf
-            return self._maybe_roster(s, now)
-        s.phase = Phase.JOINED
-        s.deadline = now + cfg.member_timeout_s
-        s.next_retry = now + cfg.retry_s
-        return [self._join_msg(s, now)]
+            s.joins[self.uav_id] = self.member_state()
+            self._enter(s, Phase.GATHER, now)
+            self._maybe_roster(s, now)
+        else:
+            self._enter(s, Phase.JOINED, now)
+            self._send.append(self._join_msg(s))
 
-    def _join_msg(self, s: _Session, now: float) -> Outgoing:
+    def _join_msg(self, s: _Session) -> Outgoing:
         assert s.sid is not None
-        return Outgoing(
-            JOIN, _dump({"sid": list(s.sid), "state": self._state_dict(now)}), relay=True
-        )
+        return _out(Join(s.sid, self.member_state()))
 
-    def _on_join(self, d: Delivery, body: dict[str, Any], now: float) -> list[Outgoing]:
+    def _on_join(self, d: Delivery, j: Join, now: float) -> None:
         s = self.session
-        state = body["state"]
-        if s is None or int(state["id"]) != d.origin:
-            return []
+        if s is None or j.state.id != d.origin:
+            return
         if s.phase is Phase.COLLECT:
             # A member that divided before us: keep its join for when we have
             # divided too (if we turn out to be its centre), instead of
             # making it wait a retry period to send it again.
-            if self._my_request is not None and body["sid"] == self._my_request["rid"]:
-                s.early_joins[d.origin] = state
-            return []
+            if self._my_request is not None and j.sid == self._my_request.rid:
+                s.early_joins[d.origin] = j.state
+            return
         if s.sid is None or s.sid[0] != self.uav_id:
-            return []
-        if tuple(body["sid"]) != s.sid:
+            return
+        if j.sid != s.sid:
             # It joined another centre: stop waiting for it (our guess of its
             # choice used a beacon position that may be a little old).
             if s.phase is Phase.GATHER and d.origin in s.expected:
                 s.expected = s.expected - {d.origin}
-                return self._maybe_roster(s, now)
-            return []
+                self._maybe_roster(s, now)
+            return
         if s.phase is Phase.GATHER:
-            s.joins[d.origin] = state
-            return self._maybe_roster(s, now)
+            s.joins[d.origin] = j.state
+            self._maybe_roster(s, now)
+            return
         if s.roster is None:
-            return []
-        late = d.origin not in s.roster["members"]
-        if late and s.phase is Phase.ESTIMATE and state["task"] in (None, *s.roster["tasks"]):
+            return
+        late = d.origin not in s.roster.members
+        if late and s.phase is Phase.ESTIMATE and j.state.task in (None, *s.roster.tasks):
             # A late joiner that brings no new task can still be counted: the
             # others' estimates cover every task it could take.
-            s.joins[d.origin] = state
-            s.roster = {**s.roster, "members": sorted(s.joins)}
+            s.joins[d.origin] = j.state
+            s.roster = struct_replace(s.roster, members=tuple(sorted(s.joins)))
         # The roster again: the member missed it, or learns it is not in it
         # (and stops waiting) when it joined too late.
-        return [Outgoing(ROSTER, _dump(s.roster), relay=True)]
+        self._send.append(_out(s.roster))
 
-    def _maybe_roster(self, s: _Session, now: float) -> list[Outgoing]:
+    def _maybe_roster(self, s: _Session, now: float) -> None:
         if s.expected <= set(s.joins):
-            return self._send_roster(s, now)
-        return []
+            self._send_roster(s, now)
 
-    def _send_roster(self, s: _Session, now: float) -> list[Outgoing]:
+    def _send_roster(self, s: _Session, now: float) -> None:
         assert s.sid is not None
-        members = sorted(s.joins)
-        tasks = sorted({int(st["task"]) for st in s.joins.values() if st["task"] is not None})
-        s.roster = {"sid": list(s.sid), "members": members, "tasks": tasks}
-        s.phase = Phase.ESTIMATE
-        s.deadline = now + self.config.estimate_window_s
-        s.next_retry = now + self.config.retry_s
-        self.events.append(
-            Event("subsystem_formed", now, {"centre": self.uav_id, "members": members})
-        )
-        s.estimates[self.uav_id] = self._my_estimates(tasks, now)
-        out = [Outgoing(ROSTER, _dump(s.roster), relay=True)]
-        return out + self._maybe_inputs(s, now)
+        members = tuple(sorted(s.joins))
+        tasks = tuple(sorted({st.task for st in s.joins.values() if st.task is not None}))
+        s.roster = Roster(s.sid, members, tasks)
+        self._enter(s, Phase.ESTIMATE, now)
+        self._event(SubsystemFormed(at=now, centre=self.uav_id, members=members))
+        s.estimates[self.uav_id] = self._my_estimates(s, tasks)
+        self._send.append(_out(s.roster))
+        self._maybe_inputs(s, now)
 
-    # -- estimates and inputs ----------------------------------------------------------
+    # -- estimates and inputs -----------------------------------------------------------------
 
-    def _my_estimates(self, tasks: Sequence[int], now: float) -> dict[str, list[float]]:
-        me = self._own_uav(now)
+    def _my_estimates(self, s: _Session, tasks: Sequence[int]) -> dict[int, Estimate]:
+        """Path length and cost to each task; the paths are kept for the vehicle side."""
+        me = self.member_state().to_uav(self.scenario.params)
         if not me.can_fly:
             return {}
-        out = {}
+        out: dict[int, Estimate] = {}
         for t in tasks:
             if self._asked_with is not None and self._asked_with[0] == t:
-                out[str(t)] = list(self._asked_with[1])
-                continue
-            est = self.estimate(me, self.tasks[t])
-            out[str(t)] = [est.length_m, path_cost_raw(est, self.scenario)]
+                _, est, cost = self._asked_with
+            else:
+                est = self.estimate(me, self.tasks[t])
+                cost = path_cost_raw(est, self.scenario)
+            s.paths[t] = est
+            out[t] = to_estimate(est, cost)
         return out
 
-    def _estimates_msg(self, s: _Session, now: float) -> Outgoing:
+    def _estimates_msg(self, s: _Session) -> Outgoing:
         assert s.roster is not None
         if self.uav_id not in s.estimates:
-            s.estimates[self.uav_id] = self._my_estimates(s.roster["tasks"], now)
-        return Outgoing(
-            ESTIMATES,
-            _dump(
-                {
-                    "sid": s.roster["sid"],
-                    "uav": self.uav_id,
-                    "state": self._state_dict(now),
-                    "est": s.estimates[self.uav_id],
-                }
-            ),
-            relay=True,
+            s.estimates[self.uav_id] = self._my_estimates(s, s.roster.tasks)
+        return _out(
+            Estimates(s.roster.sid, self.uav_id, self.member_state(), s.estimates[self.uav_id])
         )
 
-    def _on_roster(self, d: Delivery, body: dict[str, Any], now: float) -> list[Outgoing]:
+    def _on_roster(self, d: Delivery, r: Roster, now: float) -> None:
         s = self.session
-        sid = (int(body["sid"][0]), int(body["sid"][1]))
-        if s is not None and s.sid != sid and sid[0] == d.origin:
-            return self._led_elsewhere(s, {sid[0], *map(int, body["members"])}, now)
-        if s is None or s.sid != sid or sid[0] != d.origin or s.phase is not Phase.JOINED:
-            return []
-        if self.uav_id not in body["members"]:
+        if s is not None and s.sid != r.sid and r.sid[0] == d.origin:
+            self._led_elsewhere(s, {r.sid[0], *r.members}, now)
+            return
+        if s is None or s.sid != r.sid or r.sid[0] != d.origin or s.phase is not Phase.JOINED:
+            return
+        if self.uav_id not in r.members:
             self._close(now, "not_in_roster")
-            return []
-        s.roster = body
-        s.phase = Phase.ROSTERED
-        s.next_retry = now + self.config.retry_s
-        self.events.append(
-            Event("subsystem_formed", now, {"centre": sid[0], "members": body["members"]})
-        )
-        return [self._estimates_msg(s, now)]
+            return
+        s.roster = r
+        self._enter(s, Phase.ROSTERED, now)
+        self._event(SubsystemFormed(at=now, centre=r.sid[0], members=r.members))
+        self._send.append(self._estimates_msg(s))
 
-    def _led_elsewhere(self, s: _Session, uavs: set[int], now: float) -> list[Outgoing]:
+    def _led_elsewhere(self, s: _Session, uavs: set[int], now: float) -> None:
         """Another centre's roster or inputs: its centre and members will not
         join us (they divided on requests we did not all hear), so do not
         wait for them; a UAV that divided differently from us may be
@@ -697,138 +706,119 @@ class ReplanApp:
         s.elsewhere |= uavs - {self.uav_id}
         if s.phase is Phase.GATHER and s.expected & s.elsewhere:
             s.expected = s.expected - s.elsewhere
-            return self._maybe_roster(s, now)
-        return []
+            self._maybe_roster(s, now)
 
-    def _on_estimates(self, d: Delivery, body: dict[str, Any], now: float) -> list[Outgoing]:
+    def _on_estimates(self, d: Delivery, e: Estimates, now: float) -> None:
         s = self.session
         if (
             s is None
             or s.roster is None
             or s.sid is None
             or s.sid[0] != self.uav_id
-            or tuple(body["sid"]) != s.sid
-            or int(body["uav"]) != d.origin
+            or e.sid != s.sid
+            or e.uav != d.origin
+            or d.origin not in s.roster.members
         ):
-            return []
-        if d.origin not in s.roster["members"]:
-            return []
+            return
         if s.phase is Phase.ESTIMATE:
-            s.estimates[d.origin] = {
-                str(k): [float(v[0]), float(v[1])] for k, v in body["est"].items()
-            }
-            s.joins[d.origin] = body["state"]
-            return self._maybe_inputs(s, now)
-        if s.phase is Phase.CONFIRM and s.inputs is not None:
-            return [Outgoing(INPUTS, _dump(s.inputs), relay=True)]  # it missed them
-        return []
+            s.estimates[d.origin] = e.est
+            s.joins[d.origin] = e.state
+            self._maybe_inputs(s, now)
+        elif s.phase is Phase.CONFIRM and s.inputs is not None:
+            self._send.append(_out(s.inputs))  # it missed them
 
-    def _maybe_inputs(self, s: _Session, now: float) -> list[Outgoing]:
+    def _maybe_inputs(self, s: _Session, now: float) -> None:
         assert s.roster is not None
-        if set(s.roster["members"]) - self.down <= set(s.estimates):
-            return self._send_inputs(s, now)
-        return []
+        if set(s.roster.members) - self.down <= set(s.estimates):
+            self._send_inputs(s, now)
 
-    def _send_inputs(self, s: _Session, now: float) -> list[Outgoing]:
+    def _send_inputs(self, s: _Session, now: float) -> None:
         assert s.roster is not None and s.sid is not None
-        members = [m for m in s.roster["members"] if m in s.estimates]
-        s.inputs = {
-            "sid": list(s.sid),
-            "tasks": s.roster["tasks"],
-            "members": [s.joins[m] for m in members],
-            "est": {str(m): s.estimates[m] for m in members},
-        }
-        s.phase = Phase.CONFIRM
-        s.deadline = now + self.config.ack_window_s
-        s.next_retry = now + self.config.retry_s
-        s.digest = self._apply_inputs(s.inputs, now)
+        members = [m for m in s.roster.members if m in s.estimates]
+        s.inputs = Inputs(
+            s.sid,
+            s.roster.tasks,
+            tuple(s.joins[m] for m in members),
+            {m: s.estimates[m] for m in members},
+        )
+        self._enter(s, Phase.CONFIRM, now)
+        s.digest = self._apply_inputs(s, s.inputs, now)
         s.acks[self.uav_id] = s.digest
-        return [Outgoing(INPUTS, _dump(s.inputs), relay=True), *self._maybe_done(s, now)]
+        self._send.append(_out(s.inputs))
+        self._maybe_done(s, now)
 
-    def _on_inputs(self, d: Delivery, body: dict[str, Any], now: float) -> list[Outgoing]:
+    def _on_inputs(self, d: Delivery, inp: Inputs, now: float) -> None:
         s = self.session
-        sid = (int(body["sid"][0]), int(body["sid"][1]))
-        if sid[0] != d.origin:
-            return []
-        mine = [m for m in body["members"] if int(m["id"]) == self.uav_id]
-        if s is not None and s.sid != sid and not mine:
-            return self._led_elsewhere(s, {int(m["id"]) for m in body["members"]}, now)
-        if s is not None and s.sid == sid and s.phase in (Phase.JOINED, Phase.ROSTERED) and mine:
-            digest = self._apply_inputs(body, now)
+        if inp.sid[0] != d.origin:
+            return
+        mine = self.uav_id in inp.member_ids
+        if s is not None and s.sid != inp.sid and not mine:
+            self._led_elsewhere(s, set(inp.member_ids), now)
+            return
+        waiting = s is not None and s.phase in (Phase.JOINED, Phase.ROSTERED)
+        if s is not None and s.sid == inp.sid and waiting and mine:
+            digest = self._apply_inputs(s, inp, now)
             s.digest = digest
+            self._last_ack = Ack(inp.sid, self.uav_id, digest)
             self._close(now, "allocated")
-            self.resolved.add(sid)
-            self._last_ack = (sid, digest)
-            return [
-                Outgoing(
-                    ACK, _dump({"sid": list(sid), "uav": self.uav_id, "digest": digest}), relay=True
-                )
-            ]
-        last = self._last_ack
-        if last is not None and last[0] == sid and mine:
-            # our ack was lost: answer again without acting twice
-            return [
-                Outgoing(
-                    ACK,
-                    _dump({"sid": list(sid), "uav": self.uav_id, "digest": last[1]}),
-                    relay=True,
-                )
-            ]
-        return []
+            self.resolved.add(inp.sid)
+            self._send.append(_out(self._last_ack))
+        elif self._last_ack is not None and self._last_ack.sid == inp.sid and mine:
+            self._send.append(_out(self._last_ack))  # our ack was lost: answer again
 
-    def _on_ack(self, d: Delivery, body: dict[str, Any], now: float) -> list[Outgoing]:
+    def _on_ack(self, d: Delivery, a: Ack, now: float) -> None:
         s = self.session
-        if (
-            s is None
-            or s.phase is not Phase.CONFIRM
-            or s.sid is None
-            or tuple(body["sid"]) != s.sid
-            or int(body["uav"]) != d.origin
-        ):
-            return []
-        s.acks[d.origin] = str(body["digest"])
-        return self._maybe_done(s, now)
+        if s is None or s.phase is not Phase.CONFIRM or a.sid != s.sid or a.uav != d.origin:
+            return
+        s.acks[d.origin] = a.digest
+        self._maybe_done(s, now)
 
-    def _maybe_done(self, s: _Session, now: float) -> list[Outgoing]:
+    def _maybe_done(self, s: _Session, now: float) -> None:
         assert s.inputs is not None
-        members = {int(m["id"]) for m in s.inputs["members"]}
+        members = set(s.inputs.member_ids)
         if members <= set(s.acks):
             agreed = sum(1 for v in s.acks.values() if v == s.digest)
-            self.events.append(Event("acks", now, {"agreed": agreed, "members": len(members)}))
+            self._event(AcksCounted(at=now, agreed=agreed, members=len(members)))
             self._close(now, "confirmed" if agreed == len(members) else "disagreement")
-        return []
 
-    # -- the allocation -------------------------------------------------------------------
+    # -- the allocation ---------------------------------------------------------------------
 
-    def _apply_inputs(self, inputs: Mapping[str, Any], now: float) -> str:
+    def _apply_inputs(self, s: _Session, inputs: Inputs, now: float) -> str:
         """Compute the subsystem's allocation from INPUTS; act on our own part."""
-        result, final = allocate_inputs(inputs, self.scenario)
-        self.results.append(result)
-        self.last_inputs = dict(inputs)
-        self.events.append(
-            Event("allocation_agreed", now, {"sid": inputs["sid"], "assignment": final})
-        )
-        me = next(m for m in inputs["members"] if int(m["id"]) == self.uav_id)
+        _, final = allocate_inputs(inputs, self.scenario)
+        self._event(AllocationAgreed(at=now, sid=inputs.sid, assignment=final, inputs=inputs))
+        me = inputs.member(self.uav_id)
+        assert me is not None
         new = final.get(self.uav_id)
-        changed = new != me["task"]
-        est = None
-        if changed and new is not None:
-            est = self.estimate(self._own_uav(now), self.tasks[new])
-        self.actions.append(Action(new, changed, est))
+        changed = new != me.task
+        path = s.paths.get(new) if changed and new is not None else None
+        self._actions.append(Action(new, changed, path))
         return digest_of(final)
 
 
+# Per phase entered by `_enter` (a session starts in COLLECT, whose deadline
+# follows the requests): the config field of its deadline (None: keep the
+# running one, as a member's timeout runs from its join) and whether
+# unanswered messages are resent every retry_s.
+_TIMING: Final[Mapping[Phase, tuple[str | None, bool]]] = {
+    Phase.GATHER: ("join_window_s", True),
+    Phase.ESTIMATE: ("estimate_window_s", True),
+    Phase.CONFIRM: ("ack_window_s", True),
+    Phase.JOINED: ("member_timeout_s", True),
+    Phase.ROSTERED: (None, True),
+}
+
+
 def allocate_inputs(
-    inputs: Mapping[str, Any], scenario: Scenario
+    inputs: Inputs, scenario: Scenario
 ) -> tuple[AllocationResult, dict[int, int | None]]:
     """The same allocation the centralized reference computes, from INPUTS."""
-    members = [_uav_from(m, scenario) for m in inputs["members"]]
+    members = [m.to_uav(scenario.params) for m in inputs.members]
     tasks_by_id = {t.id: t for t in scenario.tasks}
-    tasks = [tasks_by_id[int(t)] for t in inputs["tasks"]]
-    estimates: dict[tuple[int, int], PathEstimate] = {}
-    for u, row in inputs["est"].items():
-        for t, (length, cost) in row.items():
-            estimates[(int(u), int(t))] = PathEstimate(float(length), (), float(cost))
+    tasks = [tasks_by_id[t] for t in inputs.tasks]
+    estimates: dict[tuple[int, int], PathEstimate] = {
+        (u, t): from_estimate(e) for u, row in inputs.est.items() for t, e in row.items()
+    }
     for u in members:  # a task a flying member could not estimate is unreachable
         if u.can_fly:
             for t in tasks:

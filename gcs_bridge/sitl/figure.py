@@ -42,13 +42,14 @@ def draw_field(sc: Scenario, state: RunState, snapshot: dict[str, Any], path: Pa
             ax.plot(xs[-1], ys[-1], "o" if not rec.fault else "x", color=c, ms=7)
     evaluation = {u["id"]: u["position_m"] for u in snapshot["uavs"]}
     for inp in state.inputs:
-        centre = int(inp["sid"][0])
-        cpos = evaluation.get(centre)
+        cpos = evaluation.get(inp.sid[0])
         if cpos is None:
             continue
         ax.add_patch(Circle(cpos, sc.comm_radius_m, fill=False, ls="--", color="#36c", lw=1))
-        for m in inp["members"]:
-            mp = m["pos"]
+        for m in inp.members:
+            mp = m.pos
+            if mp is None:
+                continue
             ax.plot([cpos[0], mp[0]], [cpos[1], mp[1]], ":", color="#36c", lw=1)
             ax.plot(mp[0], mp[1], "s", mfc="none", color="#36c", ms=6)
     for t in sc.tasks:

@@ -4,27 +4,23 @@ from __future__ import annotations
 
 import logging
 import math
-from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from gcs_bridge.replan.messages import Inputs, MemberState, Sid
 from gcs_bridge.replan.protocol import allocate_inputs
 from gcs_bridge.sitl.state import RunState
 from planners.estimation import path_estimator
-from planners.model import Scenario
+from planners.model import FaultType, Scenario
 from planners.pipeline import replan, scenario_estimator
 from planners.scenario import load_scenario
 
 log = logging.getLogger(__name__)
 
 
-def _sid(inputs: Mapping[str, Any]) -> tuple[int, int]:
-    return (int(inputs["sid"][0]), int(inputs["sid"][1]))
-
-
-def _last_ack(state: RunState, sids: set[tuple[int, int]]) -> float | None:
+def _last_ack(state: RunState, sids: set[Sid]) -> float | None:
     """When a vehicle last acknowledged a change (new mission or RTL) these sessions made."""
     return max((w for r in state.uavs.values() for sid, w in r.acked if sid in sids), default=None)
 
@@ -33,7 +29,7 @@ def _ms_between(start: float | None, end: float | None) -> float | None:
     return None if start is None or end is None else round(1000 * (end - start), 1)
 
 
-def split_epochs(state: RunState) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+def split_epochs(state: RunState) -> tuple[list[Inputs], list[Inputs]]:
     """The INPUTS of the first epoch (the injected faults') and of later ones.
 
     First: sessions asked for before any allocation was agreed, whose members
@@ -41,12 +37,12 @@ def split_epochs(state: RunState) -> tuple[list[dict[str, Any]], list[dict[str, 
     injected (a battery running low later, say).
     """
     first_agreed = state.first.get("allocation_agreed", math.inf)
-    first: list[dict[str, Any]] = []
-    later: list[dict[str, Any]] = []
+    first: list[Inputs] = []
+    later: list[Inputs] = []
     seen: set[int] = set()
     for inp in state.inputs:  # in arrival order
-        ids = {int(m["id"]) for m in inp["members"]}
-        if state.requested_at.get(_sid(inp), -math.inf) <= first_agreed and not ids & seen:
+        ids = set(inp.member_ids)
+        if state.requested_at.get(inp.sid, -math.inf) <= first_agreed and not ids & seen:
             first.append(inp)
             seen |= ids
         else:
@@ -68,38 +64,36 @@ def snapshot_dict(sc: Scenario, state: RunState) -> dict[str, Any]:
     when the first request went out, with its last assessed fault; the
     requesting UAVs' circles as links.
     """
-    members: dict[int, dict[str, Any]] = {}
+    members: dict[int, MemberState] = {}
     est: dict[int, dict[int, float]] = {}
     cost: dict[int, dict[int, float]] = {}
     for inp in split_epochs(state)[0]:  # members are disjoint within an epoch
-        for m in inp["members"]:
-            members[int(m["id"])] = m
-        for u, row in inp["est"].items():
+        for m in inp.members:
+            members[m.id] = m
+        for uid, row in inp.est.items():
             for t, (length, c) in row.items():
-                if math.isfinite(length):
-                    est.setdefault(int(u), {})[int(t)] = round(float(length), 6)
-                    cost.setdefault(int(u), {})[int(t)] = round(float(c), 9)
-    for u, (t, (length, c)) in state.asked_with.items():
-        if _asked_in_first_epoch(state, u):
-            est.setdefault(u, {})[t] = round(float(length), 6)
-            cost.setdefault(u, {})[t] = round(float(c), 9)
+                if length is not None and c is not None:
+                    est.setdefault(uid, {})[t] = round(length, 6)
+                    cost.setdefault(uid, {})[t] = round(c, 9)
+    for uid, (t, (length, c)) in state.asked_with.items():
+        if _asked_in_first_epoch(state, uid):
+            est.setdefault(uid, {})[t] = round(float(length), 6)
+            cost.setdefault(uid, {})[t] = round(float(c), 9)
     uavs, faults = [], []
     for u in sc.uavs:
         rec = state.uavs[u.id]
-        m = members.get(u.id)
-        if m is not None:
-            pos, task = m["pos"], m["task"]
-            if m["fault"]:
+        member = members.get(u.id)
+        if member is not None and member.pos is not None:
+            pos, task = member.pos, member.task
+            if member.fault is not None:
                 f: dict[str, Any] = {
-                    "uav": u.id,
-                    "type": m["fault"],
-                    "level": ("healthy", "minor", "moderate", "serious")[m["level"]],
+                    "uav": u.id, "type": member.fault.value, "level": member.level.label
                 }
-                if m["fault"] == "AF":
-                    f["range_m"] = m["range"]
+                if member.fault is FaultType.AF:
+                    f["range_m"] = member.range_m
                 faults.append(f)
         else:
-            pos = list(state.epoch_positions.get(u.id) or rec.predicted or u.position or (0, 0))
+            pos = state.epoch_positions.get(u.id) or rec.predicted or u.position or (0.0, 0.0)
             task = rec.initial_task
             if rec.fault is not None:
                 faults.append(
@@ -168,22 +162,22 @@ def build_report(
     files["snapshot"] = str(snap_path)
     # The snapshot is the first epoch; later ones are counted and timed apart.
     first_epoch, later = split_epochs(state)
-    first_sids = {_sid(i) for i in first_epoch}
+    first_sids = {i.sid for i in first_epoch}
     objective = 0.0
     agents_final: dict[int, int | None] = {}
     for inp in state.inputs:
         res, sub_final = allocate_inputs(inp, sc)
         objective += res.objective
-        if _sid(inp) in first_sids:
+        if inp.sid in first_sids:
             agents_final.update(sub_final)
     latency = _ms_between(inj, _last_ack(state, first_sids))
     timings["missions_acknowledged"] = latency
     later_epochs = [
         {
-            "centre": _sid(inp)[0],
-            "members": sorted(int(m["id"]) for m in inp["members"]),
+            "centre": inp.sid[0],
+            "members": sorted(inp.member_ids),
             "request_to_last_ack_ms": _ms_between(
-                state.requested_at.get(_sid(inp)), _last_ack(state, {_sid(inp)})
+                state.requested_at.get(inp.sid), _last_ack(state, {inp.sid})
             ),
         }
         for inp in later
@@ -200,9 +194,7 @@ def build_report(
         up = [i for i in agents_final if not uavs[str(i)]["bridge_down"]]
         flown = {i: uavs[str(i)]["final_task"] for i in up}
         ref_subs = {p.subsystem.centre: list(p.subsystem.members) for p in ref.plans}
-        agent_subs = {
-            int(i["sid"][0]): sorted(int(m["id"]) for m in i["members"]) for i in first_epoch
-        }
+        agent_subs = {i.sid[0]: sorted(i.member_ids) for i in first_epoch}
         reference.update(
             plan_final=ref_final,
             agents_final=agents_final,
@@ -269,8 +261,7 @@ def _write_missions(sc: Scenario, state: RunState, out: Path) -> dict[str, str]:
     files = {}
     for uid, rec in sorted(state.uavs.items()):
         if rec.new_mission:
-            pts = [(float(p[0]), float(p[1])) for p in rec.new_mission]
-            items = tuple(waypoints_to_items(pts, sc.origin, sc.sitl.altitude_m))
+            items = tuple(waypoints_to_items(rec.new_mission, sc.origin, sc.sitl.altitude_m))
             path = out / f"mission_uav{uid}.plan"
             save(MissionFile(items), path)
             files[f"mission_uav{uid}"] = str(path)

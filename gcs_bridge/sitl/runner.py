@@ -29,10 +29,12 @@ from typing import Any
 
 import yaml
 
-from gcs_bridge.agent.host import mesh_section
+from gcs_bridge.agent.config import BridgeConfig, mesh_section, scenario_radio
+from gcs_bridge.events import BridgeCrashed, BridgesReady, Event, MockReady
 from gcs_bridge.sitl.ports import free_tcp_port, free_udp_base
 from gcs_bridge.sitl.report import build_report
 from gcs_bridge.sitl.state import RunState, UavRecord
+from planners.paths import Method
 from planners.scenario import load_scenario
 
 log = logging.getLogger(__name__)
@@ -106,14 +108,8 @@ def mock_main(
         )
         try:
             offset = time.time() - loop.time()
-            events.put(
-                (
-                    0,
-                    "mock_ready",
-                    {"start_wall": fleet.clock.start + offset, "speedup": speedup},
-                    time.time(),
-                )
-            )
+            start = fleet.clock.start + offset
+            events.put((0, MockReady(at=time.time(), start_wall=start, speedup=speedup)))
             await stop.wait()
         finally:
             fleet.close()
@@ -126,49 +122,36 @@ def bridge_main(
     scenario_path: str,
     specs: Sequence[tuple[int, str]],
     mesh_section: Mapping[str, Any],
-    estimator: str,
+    estimator: Method,
     events: Any,
     stop_evt: Any,
     signing_key: bytes | None = None,
 ) -> None:
     """Child process: the bridge agents of `specs`, until `stop_evt`."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-    from gcs_bridge.agent.controller import ControllerConfig
     from gcs_bridge.agent.host import AgentSpec, run_bridges
-    from gcs_bridge.replan.protocol import ProtocolConfig
 
     sc = load_scenario(scenario_path)
-
-    def status(uid: int, event: str, data: Mapping[str, Any]) -> None:
-        events.put((uid, event, dict(data), time.time()))
+    config = BridgeConfig.from_scenario(sc, mesh_section, estimator=estimator)
 
     async def serve() -> None:
         loop = asyncio.get_running_loop()
         stop = asyncio.Event()
         threading.Thread(target=_watch_stop, args=(stop_evt, loop, stop), daemon=True).start()
-        cc = ControllerConfig(
-            altitude_m=sc.sitl.altitude_m, cruise_speed_mps=sc.sitl.cruise_speed_mps
-        )
-        pc = ProtocolConfig(beacon_period_s=sc.sitl.beacon_period_s).scaled(
-            sc.sitl.protocol_time_scale
-        )
         await run_bridges(
             sc,
             [AgentSpec(u, c) for u, c in specs],
-            mesh_section,
+            config,
             stop=stop,
-            status=status,
-            estimator=estimator,
-            controller_config=cc,
-            protocol_config=pc,
+            status=lambda uid, ev: events.put((uid, ev)),
             signing_key=signing_key,
-            ready=lambda: events.put((0, "bridge_ready", {}, time.time())),
+            ready=lambda: events.put((0, BridgesReady(at=time.time()))),
         )
 
     try:
         asyncio.run(serve())
     except Exception as exc:  # reported to the parent, which decides
-        events.put((0, "bridge_crashed", {"error": repr(exc)}, time.time()))
+        events.put((0, BridgeCrashed(at=time.time(), error=repr(exc))))
         raise
 
 
@@ -192,7 +175,7 @@ class Inbox:
         self.queues[name] = self.ctx.Queue()
         return self.queues[name]
 
-    def get(self, timeout: float) -> list[tuple[int, str, dict[str, Any], float]]:
+    def get(self, timeout: float) -> list[tuple[int, Event]]:
         """Everything waiting (after at most `timeout` seconds of nothing)."""
         deadline = time.time() + timeout
         while True:
@@ -225,7 +208,7 @@ def closed_loop(
     out: Path,
     tlog: bool = False,
     processes: int | None = None,
-    estimator: str = "rrtstar",
+    estimator: Method = "rrtstar",
     progress: bool = True,
     signing_key: bytes | None = None,
     mavlink_loss: float = 0.0,
@@ -251,7 +234,7 @@ def closed_loop(
     hub = f"tcp/127.0.0.1:{free_tcp_port()}"
     n_proc = processes or (len(ids) if len(ids) <= 8 else 4)
     groups = [ids[k::n_proc] for k in range(n_proc) if ids[k::n_proc]]
-    radio = {"radius_m": sc.comm_radius_m, "loss": sitl.radio_loss, "delay_s": sitl.radio_delay_s}
+    radio = scenario_radio(sc, loss=sitl.radio_loss, delay_s=sitl.radio_delay_s)
     out.mkdir(parents=True, exist_ok=True)
     # The children read the scenario from a file: write the effective one.
     eff = out / "scenario.yaml"
@@ -287,9 +270,9 @@ def closed_loop(
             listen=[hub] if k == 0 else [],
             connect=[] if k == 0 else [hub],
             radio=radio,
+            # Loopback: Zenoh must not drop under bursts; the radio emulates loss.
+            zenoh={"block_on_congestion": True},
         )
-        # Loopback: Zenoh must not drop under bursts; the radio emulates loss.
-        section["zenoh"]["block_on_congestion"] = True
         specs = [(u, f"udpin:127.0.0.1:{bridge_base + u}") for u in group]
         proc = ctx.Process(
             target=bridge_main,
@@ -341,23 +324,23 @@ def closed_loop(
             got = inbox.get(timeout=0.5)
             if not got and (time.time() - wall0 > 120 or any(not p.is_alive() for p in bridges)):
                 raise RuntimeError("bridge processes did not start")
-            for uid, event, data, wall in got:
-                if event == "bridge_ready":
+            for uid, event in got:
+                if isinstance(event, BridgesReady):
                     ready += 1
                 else:
-                    state.apply(uid, event, data, wall)
+                    state.apply(uid, event)
         procs[0].start()
         last_print = 0.0
         while True:
-            for uid, event, data, wall in inbox.get(timeout=0.2):
-                state.apply(uid, event, data, wall)
+            for uid, event in inbox.get(timeout=0.2):
+                state.apply(uid, event)
                 todo = (disrupt or {}).get(uid)
-                if todo is not None and todo[1] == event and not state.uavs[uid].bridge_down:
+                if todo is not None and todo[1] == event.name and not state.uavs[uid].bridge_down:
                     inbox.muted.add(owner[uid].name)
                     os.kill(owner[uid].pid or 0, getattr(signal, f"SIG{todo[0]}"))
                     state.uavs[uid].bridge_down = todo[0]
                     state.disruptions.append(
-                        {"uav": uid, "signal": todo[0], "after": event, "wall": time.time()}
+                        {"uav": uid, "signal": todo[0], "after": event.name, "wall": time.time()}
                     )
             now = time.time()
             if state.errors:
@@ -394,8 +377,8 @@ def closed_loop(
             if p.is_alive():
                 p.kill()
                 p.join(timeout=5)
-        for uid, event, data, wall in inbox.get(timeout=0.0):  # what came while stopping
-            state.apply(uid, event, data, wall)
+        for uid, event in inbox.get(timeout=0.0):  # what came while stopping
+            state.apply(uid, event)
         inbox.close()
         if progress:
             print(("\r" if tty else "") + state.progress(time.time()), file=sys.stderr, flush=True)

@@ -1,6 +1,6 @@
 """The closed loop's bookkeeping: what the runner knows of every UAV, from the agents' events.
 
-Pure: fed events with the wall time they were reported at, it keeps per-UAV
+Pure: fed the agents' typed events (`gcs_bridge.events`), it keeps per-UAV
 records (phase, fault, task, track, acknowledged changes) and the run's
 timeline, from which the report is built.
 """
@@ -8,9 +8,27 @@ timeline, from which the report is built.
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
+
+from gcs_bridge.events import (
+    AllocationAgreed,
+    Assessed,
+    BridgeCrashed,
+    Event,
+    ExitAcked,
+    Exited,
+    Idle,
+    MissionAcked,
+    MockReady,
+    Reached,
+    RequestSent,
+    TaskAssigned,
+    Telemetry,
+    UploadFailed,
+)
+from gcs_bridge.replan.messages import Inputs, Sid
 
 
 @dataclass
@@ -27,14 +45,14 @@ class UavRecord:
     exited: bool = False
     track: list[tuple[float, float]] = field(default_factory=list)
     predicted: tuple[float, float] | None = None
-    new_mission: list[list[float]] | None = None
+    new_mission: list[tuple[float, float]] | None = None
     new_mission_acked_at: float | None = None
     new_mission_verified: bool = False  # read back from the vehicle, item by item
     exit_acked: bool = False
     upload_failed: str | None = None
-    sid: tuple[int, int] | None = None  # the session of its latest allocation
+    sid: Sid | None = None  # the session of its latest allocation
     # (session, wall time) of each acknowledged change: a new mission or RTL
-    acked: list[tuple[tuple[int, int] | None, float]] = field(default_factory=list)
+    acked: list[tuple[Sid | None, float]] = field(default_factory=list)
 
     bridge_down: str | None = None  # "KILL" / "STOP" when the test runner took it down
 
@@ -55,19 +73,19 @@ class RunState:
     faults_at_sim: Sequence[float]
     start_wall: float | None = None
     speedup: float = 1.0
-    inputs: list[dict[str, Any]] = field(default_factory=list)
-    events: list[tuple[float, int, str]] = field(default_factory=list)  # wall, uav, name
+    inputs: list[Inputs] = field(default_factory=list)  # of every allocation, once each
+    events: list[tuple[float, int, str]] = field(default_factory=list)  # wall, uav, label
     first: dict[str, float] = field(default_factory=dict)  # event name -> first wall time
     last: dict[str, float] = field(default_factory=dict)
     errors: list[str] = field(default_factory=list)
     disruptions: list[dict[str, Any]] = field(default_factory=list)
-    requested_at: dict[tuple[int, int], float] = field(default_factory=dict)  # sid -> wall
+    requested_at: dict[Sid, float] = field(default_factory=dict)  # sid -> wall
     # every UAV's predicted position when the first replan request went out:
     # the evaluation positions of the snapshot for UAVs outside any subsystem
     epoch_positions: dict[int, tuple[float, float]] = field(default_factory=dict)
     circles: dict[int, list[int]] = field(default_factory=dict)  # centre -> its request's circle
-    # centre -> (its task, [length, cost]) of the estimate that made it ask
-    asked_with: dict[int, tuple[int, list[float]]] = field(default_factory=dict)
+    # centre -> (its task, (length, cost)) of the estimate that made it ask
+    asked_with: dict[int, tuple[int, tuple[float, float]]] = field(default_factory=dict)
 
     def sim_time(self, wall: float) -> float:
         return 0.0 if self.start_wall is None else (wall - self.start_wall) * self.speedup
@@ -77,76 +95,74 @@ class RunState:
             return None
         return self.start_wall + min(self.faults_at_sim) / self.speedup
 
-    def apply(self, uid: int, event: str, data: Mapping[str, Any], wall: float) -> None:
-        if event == "mock_ready":
-            self.start_wall, self.speedup = float(data["start_wall"]), float(data["speedup"])
-            return
-        if event == "bridge_crashed":
-            self.errors.append(str(data["error"]))
-            return
+    def apply(self, uid: int, event: Event) -> None:
+        """Fold one event (of UAV `uid`; 0 for the runner's processes) in; its
+        time is the agent clock's, the Unix epoch."""
+        wall = event.at
+        match event:
+            case MockReady():
+                self.start_wall, self.speedup = event.start_wall, event.speedup
+                return
+            case BridgeCrashed():
+                self.errors.append(event.error)
+                return
         rec = self.uavs.get(uid)
         if rec is None:
             return
-        if event == "request_sent" and not self.epoch_positions:
+        if isinstance(event, RequestSent) and not self.epoch_positions:
             self.epoch_positions = {
                 i: r.predicted for i, r in self.uavs.items() if r.predicted is not None
             }
-        if event != "telemetry":
-            label = (
-                f"{event}:{data['outcome']}"
-                if event == "session_closed"
-                else f"{event}:U{data['centre']}"
-                if event == "subsystem_chosen"
-                else event
-            )
-            self.events.append((wall, uid, label))
-            self.first.setdefault(event, wall)
-            self.last[event] = wall
-        if event == "telemetry":
-            rec.phase = str(data["phase"])
-            if data.get("position"):
-                p = (float(data["position"][0]), float(data["position"][1]))
-                if not rec.track or math.dist(rec.track[-1], p) > 1.0:
-                    rec.track.append(p)
-            rec.predicted = (float(data["predicted"][0]), float(data["predicted"][1]))
-        elif event == "assessment":
-            rec.fault, rec.level = data["fault"], str(data["level"])
-            rec.range_m = data.get("range_m")
-            if rec.fault is not None and rec.detected_at is None:
-                rec.detected_at = wall
-        elif event == "allocation":
-            rec.task = data["task"]
-        elif event == "exit":
-            rec.exited = True
-            rec.task = None
-        elif event == "reached":
-            rec.reached = True
-        elif event == "request_sent":
-            # a session id is (centre, its request number): count them
-            n = 1 + sum(1 for c, _ in self.requested_at if c == uid)
-            self.requested_at[(uid, n)] = wall
-            # the first epoch's circle: the snapshot is that epoch's
-            self.circles.setdefault(uid, [int(i) for i in data["circle"]])
-            if data.get("estimate") is not None:
-                self.asked_with.setdefault(uid, (int(data["task"]), list(data["estimate"])))
-        elif event == "exit_acked":
-            rec.exit_acked = True
-            rec.acked.append((rec.sid, wall))
-        elif event == "mission_acked":
-            if data.get("initial"):
-                rec.task = data["task"]
-            else:
-                rec.new_mission = [list(p) for p in data["waypoints"]]
-                rec.new_mission_acked_at = wall - float(data.get("ack_age_s", 0.0))
-                rec.acked.append((rec.sid, rec.new_mission_acked_at))
-                rec.new_mission_verified = bool(data.get("verified"))
+        if not isinstance(event, Telemetry):
+            self.events.append((wall, uid, event.label))
+            self.first.setdefault(event.name, wall)
+            self.last[event.name] = wall
+        match event:
+            case Telemetry():
+                rec.phase = event.phase
+                if event.position is not None:
+                    p = event.position
+                    if not rec.track or math.dist(rec.track[-1], p) > 1.0:
+                        rec.track.append(p)
+                rec.predicted = event.predicted
+            case Assessed():
+                rec.fault, rec.level, rec.range_m = event.fault, event.level, event.range_m
+                if rec.fault is not None and rec.detected_at is None:
+                    rec.detected_at = wall
+            case TaskAssigned():
+                rec.task = event.task
+            case Exited():
+                rec.exited = True
+                rec.task = None
+            case Reached():
+                rec.reached = True
+            case Idle():
+                rec.reached = True  # nothing to fly: done as soon as it is linked
+            case RequestSent():
+                # a session id is (centre, its request number): count them
+                n = 1 + sum(1 for c, _ in self.requested_at if c == uid)
+                self.requested_at[(uid, n)] = wall
+                # the first epoch's circle: the snapshot is that epoch's
+                self.circles.setdefault(uid, list(event.circle))
+                if event.estimate is not None and event.task is not None:
+                    self.asked_with.setdefault(uid, (event.task, event.estimate))
+            case ExitAcked():
+                rec.exit_acked = True
+                rec.acked.append((rec.sid, wall))
+            case MissionAcked(initial=True):
+                rec.task = event.task
+            case MissionAcked():
+                rec.new_mission = list(event.waypoints)
+                rec.new_mission_acked_at = event.accepted_at
+                rec.acked.append((rec.sid, event.accepted_at))
+                rec.new_mission_verified = event.verified
                 rec.reached = False
-        elif event == "upload_failed":
-            rec.upload_failed = str(data["error"])
-        elif event == "inputs":
-            rec.sid = (int(data["sid"][0]), int(data["sid"][1]))
-            if all(i["sid"] != data["sid"] for i in self.inputs):
-                self.inputs.append(dict(data))
+            case UploadFailed():
+                rec.upload_failed = event.error
+            case AllocationAgreed():
+                rec.sid = event.sid
+                if all(i.sid != event.sid for i in self.inputs):
+                    self.inputs.append(event.inputs)
 
     def all_done(self, wall: float) -> bool:
         if self.start_wall is None or self.sim_time(wall) < max(self.faults_at_sim, default=0):

@@ -25,13 +25,12 @@ class Circle(NamedTuple):
     r: float
 
 
-def segment_distance(ax: float, ay: float, bx: float, by: float, cx: float, cy: float) -> float:
-    """Distance from point (cx, cy) to segment AB."""
-    dx, dy = bx - ax, by - ay
+def project_on_segment(p: Point, a: Point, b: Point) -> Point:
+    """The point of segment AB nearest to `p`."""
+    dx, dy = b[0] - a[0], b[1] - a[1]
     l2 = dx * dx + dy * dy
-    t = 0.0 if l2 == 0.0 else max(0.0, min(1.0, ((cx - ax) * dx + (cy - ay) * dy) / l2))
-    px, py = ax + t * dx - cx, ay + t * dy - cy
-    return math.sqrt(px * px + py * py)
+    t = 0.0 if l2 == 0.0 else max(0.0, min(1.0, ((p[0] - a[0]) * dx + (p[1] - a[1]) * dy) / l2))
+    return (a[0] + t * dx, a[1] + t * dy)
 
 
 def segment_free(a: Point, b: Point, circles: Sequence[Circle], tol: float = TOL) -> bool:
@@ -141,6 +140,3 @@ def check_area(start: Point, goal: Point, area: Area) -> None:
         if not (xmin <= p[0] <= xmax and ymin <= p[1] <= ymax):
             raise OutsideArea(f"{name} {p} lies outside the area {area}")
 
-
-def in_area(p: Point, area: Area, tol: float = TOL) -> bool:
-    return area[0] - tol <= p[0] <= area[2] + tol and area[1] - tol <= p[1] <= area[3] + tol

@@ -7,8 +7,16 @@ from dataclasses import replace
 
 import pytest
 
+from gcs_bridge.events import (
+    AllocationAgreed,
+    CentreLost,
+    RequestSent,
+    SessionClosed,
+    SubsystemChosen,
+    SubsystemFormed,
+)
 from gcs_bridge.replan.protocol import OwnState, allocate_inputs, digest_of
-from planners.model import Scenario
+from planners.model import FaultType, Scenario
 from planners.pipeline import replan
 from planners.scenario import config_path, load_scenario, parse_scenario
 from tests.support.fleet import Fleet, build_fleet
@@ -55,9 +63,8 @@ def test_paper_snapshots_equal_the_reference(name: str) -> None:
     digests: dict[int, set[str]] = {}
     for a in fleet.apps.values():
         for e in a.events:
-            if e.name == "allocation_agreed":
-                sid = e.data["sid"][0]
-                digests.setdefault(sid, set()).add(digest_of(e.data["assignment"]))
+            if isinstance(e, AllocationAgreed):
+                digests.setdefault(e.sid[0], set()).add(digest_of(e.assignment))
     assert digests and all(len(d) == 1 for d in digests.values())
 
 
@@ -68,8 +75,8 @@ def test_table_1_subsystems_equal_the_reference() -> None:
     got = {}
     for i, a in fleet.apps.items():
         for e in a.events:
-            if e.name == "subsystem_formed" and e.data["centre"] == i:
-                got[i] = tuple(e.data["members"])
+            if isinstance(e, SubsystemFormed) and e.centre == i:
+                got[i] = e.members
     ref = replan(sc, with_exact=False)
     assert got == {p.subsystem.centre: p.subsystem.members for p in ref.plans}
     assert len(got) == 13
@@ -95,10 +102,10 @@ def test_member_killed_mid_allocation_is_excluded_consistently() -> None:
     fleet.run(until=30.0)
     assert killed
     survivors = {i: a for i, a in fleet.apps.items() if i != 5}
-    inputs = {a.last_inputs["sid"][0]: a.last_inputs for a in survivors.values() if a.last_inputs}
+    inputs = {a.last_inputs.sid[0]: a.last_inputs for a in survivors.values() if a.last_inputs}
     assert len(inputs) == 1
     (inp,) = inputs.values()
-    assert 5 not in {m["id"] for m in inp["members"]}
+    assert 5 not in inp.member_ids
     # the survivors' plan is the reference allocation on the same inputs
     result, final = allocate_inputs(inp, sc)
     assert {i: finals(fleet)[i] for i in final} == final
@@ -107,7 +114,7 @@ def test_member_killed_mid_allocation_is_excluded_consistently() -> None:
     assert kept == {1, 2, 3, 4, 5}
     assert_quiet(fleet)
     for a in survivors.values():
-        closes = [e for e in a.events if e.name == "session_closed"]
+        closes = [e for e in a.events if isinstance(e, SessionClosed)]
         assert closes and closes[-1].at <= FAULT_AT + 6.0
 
 
@@ -123,9 +130,9 @@ def test_fleet_100_snapshot_equals_the_reference() -> None:
     for k in range(1, 31):  # in steps: the bus bounds the events of one run() call
         fleet.run(until=float(k))
     got = {
-        i: tuple(sorted(m["id"] for m in a.last_inputs["members"]))
+        i: tuple(sorted(a.last_inputs.member_ids))
         for i, a in fleet.apps.items()
-        if a.last_inputs and a.last_inputs["sid"][0] == i
+        if a.last_inputs and a.last_inputs.sid[0] == i
     }
     assert got == {p.subsystem.centre: p.subsystem.members for p in ref.plans}
     assert finals(fleet) == dict(ref.final_task)
@@ -141,7 +148,7 @@ def test_second_fault_joins_the_collection_or_starts_a_new_epoch(
     starts a new one, never mixing the two."""
     from dataclasses import replace
 
-    from planners.model import Fault, FaultType, Level
+    from planners.model import Fault, Level
 
     sc = load_scenario(config_path("paper_4_2_2.yaml"))
     first = min(f.at_s for f in sc.faults)
@@ -151,12 +158,13 @@ def test_second_fault_joins_the_collection_or_starts_a_new_epoch(
     fleet.run(until=30.0)
     assert_quiet(fleet)
     for a in fleet.apps.values():
-        assert not any("timeout" in str(e.data.get("outcome")) for e in a.events)
-    sids = [e.data["sid"] for e in fleet.apps[5].events if e.name == "allocation_agreed"]
+        assert not any(isinstance(e, SessionClosed) and "timeout" in e.outcome for e in a.events)
+    sids = [e.sid for e in fleet.apps[5].events if isinstance(e, AllocationAgreed)]
     assert len(sids) == epochs
     last = fleet.apps[5].last_inputs
-    assert last is not None and last["sid"] == sids[-1]
-    assert next(m for m in last["members"] if m["id"] == 5)["fault"] == "NF"
+    assert last is not None and last.sid == sids[-1]
+    member = last.member(5)
+    assert member is not None and member.fault is FaultType.NF
     assert finals(fleet)[5] is None  # U5 exits
 
 
@@ -203,15 +211,15 @@ def test_a_link_about_to_break_is_left_out_of_the_circle(beacon_velocity: bool) 
     fleet.run(until=fault_at + 10.0)
     assert_quiet(fleet)
     centre = fleet.apps[1]
-    (req,) = [e for e in centre.events if e.name == "request_sent"]
-    formed = next(e for e in centre.events if e.name == "subsystem_formed")
+    (req,) = [e for e in centre.events if isinstance(e, RequestSent)]
+    formed = next(e for e in centre.events if isinstance(e, SubsystemFormed))
     cfg = centre.config
     if beacon_velocity:
-        assert req.data["circle"] == [2]
-        assert formed.data["members"] == [1, 2]
+        assert req.circle == (2,)
+        assert formed.members == (1, 2)
         assert formed.at < fault_at + cfg.collect_max_s  # no join window waited out
     else:
-        assert req.data["circle"] == [2, 3]
+        assert req.circle == (2, 3)
         assert formed.at >= req.at + cfg.request_window_s + cfg.join_window_s
     assert finals(fleet)[2] == 1  # the urgent task of the crashed UAV is taken over
 
@@ -230,9 +238,9 @@ def test_a_join_heard_before_the_centre_divided_is_kept() -> None:
     slow.config = replace(slow.config, request_window_s=0.5)
     fleet.run(until=12.0)
     assert_quiet(fleet)
-    (req,) = [e for e in slow.events if e.name == "request_sent"]
-    formed = next(e for e in slow.events if e.name == "subsystem_formed")
-    assert formed.data["members"] == [1, 2, 3]
+    (req,) = [e for e in slow.events if isinstance(e, RequestSent)]
+    formed = next(e for e in slow.events if isinstance(e, SubsystemFormed))
+    assert formed.members == (1, 2, 3)
     # without the early joins: the next resend, retry_s after a dropped join
     assert formed.at - req.at == pytest.approx(0.5, abs=0.02)
 
@@ -267,10 +275,10 @@ def test_a_centre_stops_waiting_for_a_uav_that_leads_its_own_subsystem() -> None
     fleet.run(until=12.0)
     assert_quiet(fleet)
     centre = fleet.apps[1]
-    chosen = next(e for e in centre.events if e.name == "subsystem_chosen")
-    assert chosen.data["centre"] == 1 and chosen.data["heard"] == [1, 2]
-    formed = next(e for e in centre.events if e.name == "subsystem_formed")
-    assert formed.data["members"] == [1, 3, 4]
+    chosen = next(e for e in centre.events if isinstance(e, SubsystemChosen))
+    assert chosen.centre == 1 and chosen.heard == (1, 2)
+    formed = next(e for e in centre.events if isinstance(e, SubsystemFormed))
+    assert formed.members == (1, 3, 4)
     assert formed.at < chosen.at + centre.config.join_window_s / 2
 
 
@@ -291,15 +299,15 @@ def test_members_of_a_dead_centre_divide_again_and_replan(token: bool) -> None:
     assert killed
     assert_quiet(fleet)
     survivors = {i: a for i, a in fleet.apps.items() if i != 4}
-    lost = [i for i, a in survivors.items() if any(e.name == "centre_lost" for e in a.events)]
+    lost = [i for i, a in survivors.items() if any(isinstance(e, CentreLost) for e in a.events)]
     assert lost  # someone really was U4's member and noticed
     noticed = killed[0] + (0.0 if token else peer_timeout_s)
     for a in survivors.values():
-        outcomes = [e.data["outcome"] for e in a.events if e.name == "session_closed"]
+        outcomes = [e.outcome for e in a.events if isinstance(e, SessionClosed)]
         assert not any(o.startswith("timeout") for o in outcomes), outcomes
         assert a.events[-1].at <= noticed + a.config.join_window_s + 1.0
-        agreed = [e for e in a.events if e.name == "allocation_agreed"]
-        assert all(e.data["sid"][0] != 4 for e in agreed)  # nothing from the dead centre
+        agreed = [e for e in a.events if isinstance(e, AllocationAgreed)]
+        assert all(e.sid[0] != 4 for e in agreed)  # nothing from the dead centre
     without_u4 = dc_replace(
         sc,
         uavs=tuple(u for u in sc.uavs if u.id != 4),

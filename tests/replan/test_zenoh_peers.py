@@ -12,7 +12,7 @@ from typing import Any
 
 import pytest
 
-from gcs_bridge.agent.host import mesh_section
+from gcs_bridge.agent.config import mesh_section
 from gcs_bridge.sitl.ports import free_tcp_port
 from planners.estimation import path_estimator
 from planners.pipeline import replan, scenario_estimator

@@ -7,16 +7,34 @@ The events are the ones the agents really record: a whole fleet replans
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 
 import pytest
 
+from gcs_bridge.events import (
+    AllocationAgreed,
+    ExitAcked,
+    Exited,
+    MissionAcked,
+    MockReady,
+    RequestSent,
+    TaskAssigned,
+)
+from gcs_bridge.replan.messages import Inputs, MemberState
 from gcs_bridge.sitl.report import build_report
 from gcs_bridge.sitl.state import RunState, UavRecord
+from planners.model import FaultType, Level
 from planners.scenario import config_path, load_scenario
 from tests.support.fleet import build_fleet
 
 START, FAULT_AT = 1000.0, 2.0  # wall clock of the mock's start; virtual fault time
+
+
+def mission_acked(task: int, at: float) -> MissionAcked:
+    return MissionAcked(
+        at=at, initial=False, task=task, verified=True, accepted_at=at, items=2, waypoints=()
+    )
 
 
 def test_latency_is_the_first_epochs_and_a_later_fault_is_timed_apart(tmp_path: Path) -> None:
@@ -25,7 +43,7 @@ def test_latency_is_the_first_epochs_and_a_later_fault_is_timed_apart(tmp_path: 
     fleet.run(until=20.0)
     fault_sim = min(f.at_s for f in sc.faults)
     state = RunState({u.id: UavRecord(u.id, u.task) for u in sc.uavs}, [fault_sim])
-    state.apply(0, "mock_ready", {"start_wall": START, "speedup": 1.0}, START)
+    state.apply(0, MockReady(at=START, start_wall=START, speedup=1.0))
     inj = START + fault_sim  # virtual time FAULT_AT is the injection
 
     def wall(at: float) -> float:
@@ -34,41 +52,29 @@ def test_latency_is_the_first_epochs_and_a_later_fault_is_timed_apart(tmp_path: 
     acks = []
     recorded = [(e.at, i, k, e) for i, a in fleet.apps.items() for k, e in enumerate(a.events)]
     for at, uid, _, ev in sorted(recorded, key=lambda r: r[:3]):
-        state.apply(uid, ev.name, dict(ev.data), wall(at))
-        if ev.name == "allocation_agreed":
-            app = fleet.apps[uid]
-            action = app.actions[-1]
-            state.apply(uid, "inputs", app.last_inputs or {}, wall(at))
-            state.apply(uid, "allocation", {"task": action.task}, wall(at))
+        state.apply(uid, replace(ev, at=wall(at)))
+        if isinstance(ev, AllocationAgreed):
+            action = fleet.apps[uid].actions[-1]
+            state.apply(uid, TaskAssigned(at=wall(at), task=action.task, changed=action.changed))
             if action.changed and action.task is not None:
                 acks.append(wall(at) + 0.3)
-                state.apply(
-                    uid,
-                    "mission_acked",
-                    {"initial": False, "task": action.task, "waypoints": [], "verified": True},
-                    acks[-1],
-                )
+                state.apply(uid, mission_acked(action.task, acks[-1]))
             elif action.changed:
-                state.apply(uid, "exit", {}, wall(at))
-                me = next(m for m in app.last_inputs["members"] if m["id"] == uid)  # type: ignore[index]
-                if me["fault"] != "NF":  # a crashed vehicle gets no RTL
+                state.apply(uid, Exited(at=wall(at)))
+                me = ev.inputs.member(uid)
+                assert me is not None
+                if me.fault is not FaultType.NF:  # a crashed vehicle gets no RTL
                     acks.append(wall(at) + 0.6)  # the RTL's COMMAND_ACK
-                    state.apply(uid, "exit_acked", {"error": None}, acks[-1])
+                    state.apply(uid, ExitAcked(at=acks[-1]))
     assert len(acks) == 2  # U1 takes T2 and U2 returns; U3 and U6 crashed (Table 11)
 
     # Much later U5's battery fails: an epoch of its own, with a new mission.
     t5 = inj + 30.0
-    me = {"id": 5, "pos": [1200.0, 1000.0], "task": 3, "fault": None, "level": 0, "range": None}
-    state.apply(5, "request_sent", {"circle": [], "task": 3, "estimate": None}, t5)
-    inputs = {"sid": [5, 1], "tasks": [3], "members": [me], "est": {"5": {"3": [900.0, 900.0]}}}
-    state.apply(5, "allocation_agreed", {"sid": [5, 1], "assignment": {5: 3}}, t5 + 0.5)
-    state.apply(5, "inputs", inputs, t5 + 0.5)
-    state.apply(
-        5,
-        "mission_acked",
-        {"initial": False, "task": 3, "waypoints": [], "verified": True},
-        t5 + 1.25,
-    )
+    me = MemberState(5, (1200.0, 1000.0), 3, None, Level.HEALTHY, None)
+    state.apply(5, RequestSent(at=t5, circle=(), task=3, estimate=None))
+    inputs = Inputs((5, 1), (3,), (me,), {5: {3: (900.0, 900.0)}})
+    state.apply(5, AllocationAgreed(at=t5 + 0.5, sid=(5, 1), assignment={5: 3}, inputs=inputs))
+    state.apply(5, mission_acked(3, t5 + 1.25))
 
     report = build_report(sc, state, outcome="completed", out=tmp_path, wall_s=40.0)
     assert report["replan_latency_ms"] == pytest.approx(1000 * (max(acks) - inj), abs=0.1)

@@ -1,28 +1,96 @@
 """A whole fleet of protocol agents on the virtual bus, from a scenario snapshot.
 
-Pure simulation on virtual time (no sockets): the agents run the same
-`ReplanApp` as the bridges, over the same gossip core, with an emulated radio
-of range R (or explicit links), optional loss and delay. Used by the tests and
-the benchmarks to compare the distributed outcome with `planners.pipeline`.
+Pure simulation on virtual time (no sockets, no vehicles): every agent runs
+the same `ReplanProtocol` as the bridges, over the same gossip core, with an
+emulated radio of range R (or explicit links), optional loss and delay. Its
+own state comes from a schedule (healthy, then the scenario's faults) pushed
+every `PUSH_S`, as a vehicle's telemetry would. Used by the tests to compare
+the distributed outcome with `planners.pipeline`.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from gcs_bridge.mesh.app import BusHost, MeshApp
+from gcs_bridge.events import AllocationAgreed, Event
+from gcs_bridge.mesh.app import BusHost, MeshApp, Outgoing
 from gcs_bridge.mesh.bus import LinkScript, VirtualBus
-from gcs_bridge.mesh.core import GossipCore, MeshConfig, RelayMode, RelayPolicy
+from gcs_bridge.mesh.core import Delivery, GossipCore, MeshConfig, RelayMode, RelayPolicy
+from gcs_bridge.mesh.liveliness import PeerEvent
 from gcs_bridge.mesh.radio import OFF, DelayedRadio, LossyRadio, Radio, RangeRadio
-from gcs_bridge.replan.protocol import OwnState, ProtocolConfig, ReplanApp
+from gcs_bridge.replan.messages import Inputs
+from gcs_bridge.replan.protocol import Action, Output, OwnState, ProtocolConfig, ReplanProtocol
 from planners.model import Point, Scenario, Uav
 from planners.pipeline import Estimator, apply_faults, scenario_estimator
 
 SIM_KEY = b"uav-replan simulation key 32 by."
+PUSH_S = 0.05  # own-state updates, as telemetry would bring them
+
+
+class ScriptedAgent:
+    """A `ReplanProtocol` as a MeshApp whose own state follows `own(now)`;
+    it records every action and event the protocol returns."""
+
+    def __init__(self, protocol: ReplanProtocol, own: Callable[[float], OwnState]) -> None:
+        self.protocol = protocol
+        self.own = own
+        self.actions: list[Action] = []
+        self.events: list[Event] = []
+        self._next_push = 0.0
+
+    @property
+    def config(self) -> ProtocolConfig:
+        return self.protocol.config
+
+    @config.setter
+    def config(self, value: ProtocolConfig) -> None:
+        self.protocol.config = value
+
+    @property
+    def scenario(self) -> Scenario:
+        return self.protocol.scenario
+
+    @property
+    def session(self) -> object:
+        return self.protocol.session
+
+    @property
+    def last_inputs(self) -> Inputs | None:
+        agreed = [e for e in self.events if isinstance(e, AllocationAgreed)]
+        return agreed[-1].inputs if agreed else None
+
+    def _take(self, out: Output) -> list[Outgoing]:
+        self.actions.extend(out.actions)
+        self.events.extend(out.events)
+        return list(out.send)
+
+    def start(self, now: float) -> Sequence[Outgoing]:
+        self._next_push = now + PUSH_S
+        return self._take(self.protocol.update(self.own(now), now))
+
+    def on_delivery(self, delivery: Delivery, now: float) -> Sequence[Outgoing]:
+        return self._take(self.protocol.on_delivery(delivery, now))
+
+    def on_peer_event(self, event: PeerEvent, now: float) -> Sequence[Outgoing]:
+        return self._take(self.protocol.on_peer_event(event, now))
+
+    def on_timer(self, now: float) -> Sequence[Outgoing]:
+        out: list[Outgoing] = []
+        if now >= self._next_push:
+            self._next_push = now + PUSH_S
+            out += self._take(self.protocol.update(self.own(now), now))
+        t = self.protocol.next_timer()
+        if t is not None and now >= t:
+            out += self._take(self.protocol.on_timer(now))
+        return out
+
+    def next_timer(self) -> float | None:
+        t = self.protocol.next_timer()
+        return self._next_push if t is None else min(t, self._next_push)
 
 
 def moving(start: Point, velocity: Point) -> Callable[[float], Point]:
@@ -87,7 +155,7 @@ def _schedule(
 @dataclass
 class Fleet:
     host: BusHost
-    apps: Mapping[int, ReplanApp]
+    apps: Mapping[int, ScriptedAgent]
 
     @property
     def bus(self) -> VirtualBus:
@@ -145,7 +213,8 @@ def build_fleet(
             radio = DelayedRadio(delay_s, radio)
         where = moving(u.position or (0.0, 0.0), (velocities or {}).get(u.id, (0.0, 0.0)))
         bus.join(GossipCore(mesh, u.id, where, radio=radio))
-        apps[u.id] = ReplanApp(u.id, scenario, states[u.id], estimate, config)
+        protocol = ReplanProtocol(u.id, scenario, estimate, config)
+        apps[u.id] = ScriptedAgent(protocol, states[u.id])
     host = BusHost(bus, apps, peer_timeout_s=peer_timeout_s)
     host.start()
-    return Fleet(host, {i: a for i, a in apps.items() if isinstance(a, ReplanApp)})
+    return Fleet(host, {i: a for i, a in apps.items() if isinstance(a, ScriptedAgent)})

@@ -1,7 +1,7 @@
 """Protocol agents on real Zenoh, from a scenario snapshot, without vehicles.
 
 A process entry point (start it with multiprocessing's spawn method) that runs
-some of a scenario's UAVs as `ReplanApp` agents on one Zenoh session, each with
+some of a scenario's UAVs as `ReplanProtocol` agents on one Zenoh session, each with
 the snapshot's state as its own (healthy until `fault_at`, a wall time), and
 reports what every agent ended with. Used by the multi-process tests and to
 measure messages and time per replanning over a real transport.
@@ -22,11 +22,12 @@ import numpy as np
 from gcs_bridge.mesh.app import run_app
 from gcs_bridge.mesh.config import load_mesh_settings
 from gcs_bridge.mesh.zenoh_adapter import AsyncMesh
-from gcs_bridge.replan.protocol import ProtocolConfig, ReplanApp
+from gcs_bridge.replan.messages import as_builtins
+from gcs_bridge.replan.protocol import ProtocolConfig, ReplanProtocol
 from planners.estimation import path_estimator
 from planners.pipeline import scenario_estimator
 from planners.scenario import load_scenario
-from tests.support.fleet import own_states
+from tests.support.fleet import ScriptedAgent, own_states
 
 
 async def run_agents(
@@ -46,7 +47,7 @@ async def run_agents(
     settings = load_mesh_settings(mesh_section, "peers")
     config = ProtocolConfig(beacon_period_s=beacon_period_s).scaled(time_scale)
     stop = asyncio.Event()
-    apps: dict[int, ReplanApp] = {}
+    apps: dict[int, ScriptedAgent] = {}
     sent: dict[int, Counter[str]] = {}
     async with AsyncMesh(settings.mesh, settings.zenoh) as mesh:
         tasks = []
@@ -76,7 +77,7 @@ async def run_agents(
                 return int(f(kind, payload, relay=relay))
 
             agent.send = counting  # type: ignore[method-assign]
-            apps[i] = ReplanApp(i, sc, own, estimate, config)
+            apps[i] = ScriptedAgent(ReplanProtocol(i, sc, estimate, config), own)
             tasks.append(asyncio.create_task(run_app(agent, apps[i], stop)))
         await asyncio.sleep(max(0.0, until - time.time()))
         stop.set()
@@ -86,8 +87,8 @@ async def run_agents(
     return {
         i: {
             "actions": [a.task for a in app.actions],
-            "inputs": app.last_inputs,
-            "events": [(e.name, e.at, dict(e.data)) for e in app.events],
+            "inputs": as_builtins(app.last_inputs),
+            "events": [(e.name, e.at, e.to_json()) for e in app.events],
             "session_open": app.session is not None,
             "sent": dict(sent[i]),
         }

@@ -1,0 +1,130 @@
+"""One UAV's bridge as one sans-IO object: its vehicle session, controller and protocol.
+
+`Agent` joins the three cores of a bridge and is driven by a host (the
+asyncio host in `gcs_bridge.agent.host`, or a virtual-time harness in the
+tests) on one clock:
+
+- `receive_mavlink(message, now)`: a frame from the vehicle;
+- `on_delivery`, `on_peer_event`, `on_timer`, `next_timer`: the mesh side,
+  the `gcs_bridge.mesh.app.MeshApp` interface, so the mesh hosts run it;
+- after any input the host sends the returned mesh messages and drains
+  `mavlink_to_send()` and `events()`; the timer to arm is `next_timer()`,
+  the earliest of the session's (heartbeat, watchdog, retries) and the
+  protocol's (beacons, windows, resends). Nothing is polled on a period.
+
+Inside, every vehicle input goes through the session, then the controller,
+which hands the protocol the agent's own state once per telemetry update;
+the protocol's actions go back to the controller, its messages out to the
+mesh. Until its vehicle's link is up an agent is not in the swarm: it sends
+nothing and ignores what it hears.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+from gcs_bridge.agent.config import BridgeConfig
+from gcs_bridge.agent.controller import VehicleController
+from gcs_bridge.events import Event
+from gcs_bridge.mavlink.codec import MavMessage
+from gcs_bridge.mavlink.link import VehicleSession
+from gcs_bridge.mesh.app import Outgoing
+from gcs_bridge.mesh.core import Delivery
+from gcs_bridge.mesh.liveliness import PeerEvent
+from gcs_bridge.replan.protocol import Output, ReplanProtocol
+from planners.model import Point, Scenario
+from planners.pipeline import Estimator
+
+
+class Agent:
+    """One bridge: see the module docstring."""
+
+    def __init__(
+        self,
+        uav_id: int,
+        scenario: Scenario,
+        config: BridgeConfig,
+        estimator: Estimator,
+        now: float,
+    ) -> None:
+        self.uav_id = uav_id
+        self.session = VehicleSession(
+            uav_id, origin=scenario.origin, watchdog_config=config.watchdog, now=now
+        )
+        self.controller = VehicleController(
+            uav_id, scenario, self.session, estimator, config.controller, config.faults
+        )
+        self.protocol = ReplanProtocol(uav_id, scenario, estimator, config.protocol)
+        home = next(u.position for u in scenario.uavs if u.id == uav_id)
+        self._home: Point = home or (0.0, 0.0)
+        self._send: list[Outgoing] = []
+        self._events: list[Event] = []
+
+    @property
+    def position(self) -> Point:
+        """The evaluation position, where the emulated radio judges this agent."""
+        own = self.controller.own
+        return self._home if own is None else own.position
+
+    # -- the vehicle side ---------------------------------------------------------------
+
+    def receive_mavlink(self, m: MavMessage, now: float) -> Sequence[Outgoing]:
+        self.session.receive(m, now)
+        self.controller.receive(m, now)
+        self._settle(None, now)
+        return self._flush()
+
+    def mavlink_to_send(self) -> list[MavMessage]:
+        return self.session.messages_to_send()
+
+    def events(self) -> list[Event]:
+        out, self._events = self._events, []
+        return out + self.controller.take_events()
+
+    # -- MeshApp ----------------------------------------------------------------------
+
+    def start(self, now: float) -> Sequence[Outgoing]:
+        return ()  # the protocol starts when the vehicle's link is up
+
+    def on_delivery(self, delivery: Delivery, now: float) -> Sequence[Outgoing]:
+        self._settle(self.protocol.on_delivery(delivery, now), now)
+        return self._flush()
+
+    def on_peer_event(self, event: PeerEvent, now: float) -> Sequence[Outgoing]:
+        self._settle(self.protocol.on_peer_event(event, now), now)
+        return self._flush()
+
+    def on_timer(self, now: float) -> Sequence[Outgoing]:
+        if now >= self.session.get_timer():
+            self.session.handle_timer(now)
+            self._settle(None, now)
+        t = self.protocol.next_timer()
+        if t is not None and now >= t:
+            self._settle(self.protocol.on_timer(now), now)
+        return self._flush()
+
+    def next_timer(self) -> float:
+        t = self.protocol.next_timer()
+        s = self.session.get_timer()
+        return s if t is None else min(s, t)
+
+    # -- inside -------------------------------------------------------------------------
+
+    def _settle(self, out: Output | None, now: float) -> None:
+        """Route outputs until both cores are quiet: actions to the controller,
+        the controller's new own state to the protocol."""
+        while True:
+            if out is not None:
+                self._send.extend(out.send)
+                self._events.extend(out.events)
+                for action in out.actions:
+                    self.controller.allocate(action, now)
+            own = self.controller.update(now)
+            self._events.extend(self.controller.take_events())
+            if own is None:
+                return
+            out = self.protocol.update(own, now)
+
+    def _flush(self) -> list[Outgoing]:
+        out, self._send = self._send, []
+        return out

@@ -1,0 +1,248 @@
+"""What an agent reports: one event type for its controller, its protocol and the runner.
+
+Every event is a frozen dataclass with the agent-clock time `at` it happened
+(the agent clock is the Unix epoch on a monotonic base, so events from
+several processes line up). `name` is the stable identifier printed in the
+bridge's JSON lines and the report's timeline; `label` adds what tells two
+events of one name apart there (a session's outcome, a chosen centre).
+
+Producers: `gcs_bridge.agent.controller` (the vehicle side),
+`gcs_bridge.replan.protocol` (replanning), `gcs_bridge.sitl.runner` (the
+processes). The consumer is `gcs_bridge.sitl.state.RunState`, which
+dispatches on the type, and `uav-replan bridge`, which prints `to_json()`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import msgspec
+
+from gcs_bridge.replan.messages import Inputs, Sid
+
+Point = tuple[float, float]
+
+
+@dataclass(frozen=True, kw_only=True)
+class Event:
+    name: ClassVar[str] = "event"
+    at: float
+
+    @property
+    def label(self) -> str:
+        return self.name
+
+    def to_json(self) -> dict[str, Any]:
+        """Plain JSON data: the event's name and fields."""
+        fields = {f.name: getattr(self, f.name) for f in dataclasses.fields(self) if f.name != "at"}
+        return {"event": self.name, **msgspec.to_builtins(fields)}
+
+
+# --- the vehicle side (controller) ----------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class LinkUp(Event):
+    name = "link_up"
+    position: Point
+
+
+@dataclass(frozen=True, kw_only=True)
+class Idle(Event):
+    """The link is up and the UAV has no task to fly."""
+
+    name = "idle"
+
+
+@dataclass(frozen=True, kw_only=True)
+class Assessed(Event):
+    """The fault assessment changed (also back to healthy)."""
+
+    name = "assessment"
+    fault: str | None  # "NF", "AF" or None
+    level: str  # healthy, minor, moderate, serious
+    range_m: float | None  # None: unknown
+    cause: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class TaskAssigned(Event):
+    """An allocation this UAV took part in gave it `task` (None: exit)."""
+
+    name = "allocation"
+    task: int | None
+    changed: bool
+
+
+@dataclass(frozen=True, kw_only=True)
+class MissionAcked(Event):
+    name = "mission_acked"
+    initial: bool
+    task: int | None
+    verified: bool  # read back item by item
+    accepted_at: float  # when the vehicle's MISSION_ACK accepted it (the read-back came after)
+    items: int
+    waypoints: tuple[Point, ...]
+
+
+@dataclass(frozen=True, kw_only=True)
+class UploadFailed(Event):
+    name = "upload_failed"
+    initial: bool
+    error: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class Started(Event):
+    """Armed and flying the initial mission."""
+
+    name = "started"
+
+
+@dataclass(frozen=True, kw_only=True)
+class Flying(Event):
+    """Flying a new mission from its first item."""
+
+    name = "flying"
+
+
+@dataclass(frozen=True, kw_only=True)
+class CommandFailed(Event):
+    name = "command_failed"
+    error: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class Reached(Event):
+    name = "reached"
+    task: int | None
+
+
+@dataclass(frozen=True, kw_only=True)
+class Exited(Event):
+    """Left without a task: the vehicle was told to return (or land)."""
+
+    name = "exit"
+
+
+@dataclass(frozen=True, kw_only=True)
+class ExitAcked(Event):
+    name = "exit_acked"
+
+
+@dataclass(frozen=True, kw_only=True)
+class Ignored(Event):
+    """An allocation that came after the flight ended (exited or failed)."""
+
+    name = "allocation_ignored"
+    task: int | None
+    phase: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class Telemetry(Event):
+    """Where the UAV is, at most every `BridgeConfig.telemetry_period_s`."""
+
+    name = "telemetry"
+    position: Point | None
+    predicted: Point  # the evaluation position the protocol uses
+    phase: str
+    task: int | None
+
+
+# --- replanning (protocol) -------------------------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class FaultDetected(Event):
+    name = "fault_detected"
+    fault: str
+    level: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class RequestSent(Event):
+    name = "request_sent"
+    circle: tuple[int, ...]
+    task: int | None
+    estimate: tuple[float, float] | None  # (length, cost) to its task that made it ask
+
+
+@dataclass(frozen=True, kw_only=True)
+class SubsystemChosen(Event):
+    name = "subsystem_chosen"
+    centre: int
+    heard: tuple[int, ...]  # the requests it divided on
+
+    @property
+    def label(self) -> str:
+        return f"{self.name}:U{self.centre}"
+
+
+@dataclass(frozen=True, kw_only=True)
+class SubsystemFormed(Event):
+    name = "subsystem_formed"
+    centre: int
+    members: tuple[int, ...]
+
+
+@dataclass(frozen=True, kw_only=True)
+class AllocationAgreed(Event):
+    """This agent computed its subsystem's allocation from `inputs`."""
+
+    name = "allocation_agreed"
+    sid: Sid
+    assignment: Mapping[int, int | None]
+    inputs: Inputs
+
+
+@dataclass(frozen=True, kw_only=True)
+class AcksCounted(Event):
+    name = "acks"
+    agreed: int
+    members: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class SessionClosed(Event):
+    name = "session_closed"
+    outcome: str
+    sid: Sid | None
+
+    @property
+    def label(self) -> str:
+        return f"{self.name}:{self.outcome}"
+
+
+@dataclass(frozen=True, kw_only=True)
+class CentreLost(Event):
+    name = "centre_lost"
+    centre: int
+
+
+# --- the closed loop's processes (runner) ----------------------------------------------
+
+
+@dataclass(frozen=True, kw_only=True)
+class MockReady(Event):
+    """The mock fleet's simulated time starts at `start_wall` (Unix time)."""
+
+    name = "mock_ready"
+    start_wall: float
+    speedup: float
+
+
+@dataclass(frozen=True, kw_only=True)
+class BridgesReady(Event):
+    """A bridge process has every agent's link and mesh identity."""
+
+    name = "bridge_ready"
+
+
+@dataclass(frozen=True, kw_only=True)
+class BridgeCrashed(Event):
+    name = "bridge_crashed"
+    error: str

@@ -1,0 +1,331 @@
+"""The flight side of a bridge, on virtual time against the mock vehicle.
+
+Every case drives a real agent (session, controller, protocol) and a real
+`sitl_mock` vehicle into a flight phase through what the vehicle does, then
+gives it an input there: an allocation (a new task, exit, keep), or a
+vehicle outcome produced by scripted MAVLink loss (an upload or a start
+that never gets its acknowledgement). The expected phases are written out
+here, from the behaviour the README promises, and every transition of the
+controller's table must be taken by some case.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from dataclasses import replace
+
+import pytest
+
+from gcs_bridge.agent.config import BridgeConfig, mesh_section, scenario_radio
+from gcs_bridge.agent.controller import FLIGHT, Flight, FlightError, Input, VehicleController
+from gcs_bridge.events import CommandFailed, Exited, Ignored, MissionAcked, UploadFailed
+from gcs_bridge.mavlink.codec import Codec, mavlink2
+from gcs_bridge.replan.protocol import Action
+from planners.geo import geodetic_to_local
+from planners.model import Fault, FaultType, Level, Scenario, distance
+from planners.scenario import parse_scenario
+from tests.support.virtual import KEY, VirtualFleet, message_id
+
+F = Flight
+TASKS = {1: (0.0, 300.0), 2: (300.0, 300.0), 3: (-300.0, 300.0)}
+COMMAND_ACK = mavlink2.MAVLINK_MSG_ID_COMMAND_ACK
+MISSION_ITEM_REACHED = mavlink2.MAVLINK_MSG_ID_MISSION_ITEM_REACHED
+
+
+def scenario() -> Scenario:
+    """U1 flies T1; U3 has no task (idle). No obstacles: paths are straight."""
+    return parse_scenario(
+        {
+            "name": "small",
+            "comm_radius_m": 2000,
+            "uavs": [
+                {"id": 1, "position_m": [0, 0], "task": 1},
+                {"id": 3, "position_m": [50, 0]},
+            ],
+            "tasks": [
+                {"id": t, "position_m": list(p), "priority": "general"} for t, p in TASKS.items()
+            ],
+            "sitl": {"altitude_m": 20, "cruise_speed_mps": 10},
+        }
+    )
+
+
+def fleet(**kw: object) -> VirtualFleet:
+    sc = scenario()
+    config = replace(
+        BridgeConfig.from_scenario(sc, mesh_section("t", KEY, radio=scenario_radio(sc))),
+        estimator="visibility",
+    )
+    return VirtualFleet(sc, config=config, **kw)  # type: ignore[arg-type]
+
+
+def phase(f: VirtualFleet, uid: int = 1) -> Flight:
+    return f.agents[uid].controller.phase
+
+
+def stored_goal(f: VirtualFleet, uid: int = 1) -> tuple[float, float] | None:
+    """Where the mission the vehicle stores ends (local plane)."""
+    items = f.vehicles[uid].mission.items
+    if not items:
+        return None
+    return geodetic_to_local(items[-1].x / 1e7, items[-1].y / 1e7, f.scenario.origin)
+
+
+# -- getting to each phase ------------------------------------------------------------------
+
+
+class Gate:
+    """A scripted MAVLink loss that can be switched on for some frames."""
+
+    def __init__(self) -> None:
+        self.rule: Callable[[str, bytes], bool] = lambda _d, _f: False
+
+    def __call__(self, _uid: int, direction: str, frame: bytes, _now: float) -> bool:
+        return self.rule(direction, frame)
+
+
+def reach(target: Flight) -> tuple[VirtualFleet, Gate, int]:
+    """A fleet whose agent is in `target`, and the UAV it is about."""
+    gate = Gate()
+    f = fleet(mavlink_loss=gate)
+    uid = 3 if target is F.IDLE else 1
+
+    def until(p: Flight) -> None:
+        f.run_until(lambda: phase(f, uid) is p, limit_s=120)
+
+    if target is F.WAIT_LINK:
+        return f, gate, uid
+    if target is F.FAILED:
+        gate.rule = lambda d, _f: d == "up" and phase(f) is F.UPLOAD  # the upload never arrives
+        until(F.FAILED)
+        gate.rule = lambda _d, _f: False
+        return f, gate, uid
+    if target in (F.UPLOAD, F.START, F.FLY, F.IDLE):
+        until(target)
+        return f, gate, uid
+    until(F.FLY)
+    if target is F.REACHED:
+        until(F.REACHED)
+    elif target is F.EXITED:
+        f.act(uid, Action(None, True))
+    else:
+        f.act(uid, Action(3, True))  # a new task: T3
+        until(target)  # UPLOAD_NEW at once, RESTART once the vehicle accepted it
+    return f, gate, uid
+
+
+# -- the sweep ---------------------------------------------------------------------------------
+
+NEW, EXIT, KEEP = "new task", "exit", "keep"
+# (phase, allocation) -> (phase right after, phase and task once settled).
+# Allocations wait while a mission goes up or starts; EXITED and FAILED end
+# the flight (allocations are ignored); an idle UAV takes off for a new task.
+SETTLED_NEW = (F.REACHED, "new")
+EXPECTED: dict[tuple[Flight, str], tuple[Flight, tuple[Flight, object]]] = {
+    (F.WAIT_LINK, NEW): (F.WAIT_LINK, SETTLED_NEW),
+    (F.WAIT_LINK, EXIT): (F.WAIT_LINK, (F.EXITED, None)),
+    (F.WAIT_LINK, KEEP): (F.WAIT_LINK, (F.REACHED, "same")),
+    (F.UPLOAD, NEW): (F.UPLOAD, SETTLED_NEW),
+    (F.UPLOAD, EXIT): (F.UPLOAD, (F.EXITED, None)),
+    (F.UPLOAD, KEEP): (F.UPLOAD, (F.REACHED, "same")),
+    (F.START, NEW): (F.START, SETTLED_NEW),
+    (F.START, EXIT): (F.START, (F.EXITED, None)),
+    (F.START, KEEP): (F.START, (F.REACHED, "same")),
+    (F.FLY, NEW): (F.UPLOAD_NEW, SETTLED_NEW),
+    (F.FLY, EXIT): (F.EXITED, (F.EXITED, None)),
+    (F.FLY, KEEP): (F.FLY, (F.REACHED, "same")),
+    (F.UPLOAD_NEW, NEW): (F.UPLOAD_NEW, SETTLED_NEW),
+    (F.UPLOAD_NEW, EXIT): (F.UPLOAD_NEW, (F.EXITED, None)),
+    (F.UPLOAD_NEW, KEEP): (F.UPLOAD_NEW, (F.REACHED, "same")),
+    (F.RESTART, NEW): (F.RESTART, SETTLED_NEW),
+    (F.RESTART, EXIT): (F.RESTART, (F.EXITED, None)),
+    (F.RESTART, KEEP): (F.RESTART, (F.REACHED, "same")),
+    (F.REACHED, NEW): (F.UPLOAD_NEW, SETTLED_NEW),
+    (F.REACHED, EXIT): (F.EXITED, (F.EXITED, None)),
+    (F.REACHED, KEEP): (F.REACHED, (F.REACHED, "same")),
+    (F.IDLE, NEW): (F.UPLOAD, SETTLED_NEW),
+    (F.IDLE, KEEP): (F.IDLE, (F.IDLE, "same")),
+    (F.EXITED, NEW): (F.EXITED, (F.EXITED, None)),
+    (F.EXITED, KEEP): (F.EXITED, (F.EXITED, None)),
+    (F.FAILED, NEW): (F.FAILED, (F.FAILED, "same")),
+    (F.FAILED, EXIT): (F.FAILED, (F.FAILED, "same")),
+    (F.FAILED, KEEP): (F.FAILED, (F.FAILED, "same")),
+}
+# The protocol gives an exit only to a UAV that had a task: from IDLE (no
+# task) or EXITED (task given up) an exit cannot come; IDLE says so loudly.
+IMPOSSIBLE = {(F.IDLE, EXIT): FlightError, (F.EXITED, EXIT): None}
+
+
+@pytest.fixture
+def taken() -> Iterator[set[tuple[Flight, Input]]]:
+    """Every (phase, input) the controller moved on, while the test runs."""
+    seen: set[tuple[Flight, Input]] = set()
+    original = VehicleController._go
+
+    def recording(self: VehicleController, inp: Input) -> None:
+        seen.add((self.phase, inp))
+        original(self, inp)
+
+    VehicleController._go = recording  # type: ignore[method-assign]
+    try:
+        yield seen
+    finally:
+        VehicleController._go = original  # type: ignore[method-assign]
+
+
+def test_every_phase_and_input(taken: set[tuple[Flight, Input]]) -> None:
+    failures = []
+    for (start, what), (right_after, (final, task)) in EXPECTED.items():
+        f, _, uid = reach(start)
+        ctl = f.agents[uid].controller
+        before = ctl.task
+        new = 3 if before != 3 else 2
+        action = {NEW: Action(new, True), EXIT: Action(None, True), KEEP: Action(before, False)}
+        f.act(uid, action[what])
+        now = phase(f, uid)
+        f.run(until=f.now + 90)
+        want_task = {"new": new, "same": before, None: None}[task]  # type: ignore[index]
+        got = (now, phase(f, uid), ctl.task)
+        if got != (right_after, final, want_task):
+            failures.append(f"{start.value} + {what}: got {got}, want "
+                            f"{(right_after, final, want_task)}")
+        elif task == "new":
+            goal = stored_goal(f, uid)
+            assert goal is not None and distance(goal, TASKS[new]) < 1.0, (start, what, goal)
+    assert not failures, "\n".join(failures)
+    for (start, _), error in IMPOSSIBLE.items():
+        if error is not None:
+            f, _, uid = reach(start)
+            with pytest.raises(error):
+                f.act(uid, Action(None, True))
+    # Vehicle outcomes in the phases they belong to (the other tests of this
+    # module check what each does); together every move of the table is taken.
+    upload_refused_in_flight()
+    start_refused(F.START)
+    start_refused(F.RESTART)
+    assert taken >= {(p, i) for p, moves in FLIGHT.items() for i in moves}, (
+        {(p, i) for p, moves in FLIGHT.items() for i in moves} - taken
+    )
+
+
+# -- vehicle outcomes --------------------------------------------------------------------------
+
+
+def upload_refused_in_flight() -> VirtualFleet:
+    f, gate, _ = reach(F.FLY)
+    gate.rule = lambda d, _f: d == "up" and phase(f) is F.UPLOAD_NEW
+    f.act(1, Action(3, True))
+    f.run_until(lambda: phase(f) is not F.UPLOAD_NEW, limit_s=120)
+    return f
+
+
+def start_refused(where: Flight) -> VirtualFleet:
+    f, gate, _ = reach(F.UPLOAD if where is F.START else F.UPLOAD_NEW)
+    # every COMMAND_ACK lost: the arm/start (or set-current/start) times out
+    gate.rule = lambda d, frame: d == "down" and message_id(frame) == COMMAND_ACK
+    f.run_until(lambda: phase(f) is where, limit_s=120)
+    f.run_until(lambda: phase(f) is not where, limit_s=120)
+    return f
+
+
+def test_a_refused_new_mission_leaves_the_old_one_flying() -> None:
+    f = upload_refused_in_flight()
+    ctl = f.agents[1].controller
+    assert phase(f) is F.FLY and ctl.task == 3  # the allocation's task, the old path
+    (failed,) = f.of(1, UploadFailed)
+    assert not failed.initial  # type: ignore[attr-defined]
+    assert distance(ctl.path[-1], TASKS[1]) < 1.0  # the path flown is the old one
+    assert distance(stored_goal(f) or (1e9, 0), TASKS[1]) < 1.0  # and so is the vehicle's
+    f.run(until=f.now + 60)
+    assert phase(f) is F.REACHED  # it still arrives where the vehicle flies
+
+
+def test_an_unacknowledged_start_fails_the_flight_on_the_ground() -> None:
+    f = start_refused(F.START)
+    assert phase(f) is F.FAILED  # never treated as flying
+    assert f.of(1, CommandFailed)
+
+
+def test_an_unacknowledged_restart_is_reported_and_the_new_mission_flies() -> None:
+    f = start_refused(F.RESTART)
+    assert phase(f) is F.FLY and f.of(1, CommandFailed)
+    assert distance(stored_goal(f) or (1e9, 0), TASKS[3]) < 1.0
+
+
+def test_allocations_after_the_flight_ended_are_ignored_and_reported() -> None:
+    f, _, _ = reach(F.FAILED)
+    f.act(1, Action(3, True))
+    (ignored,) = f.of(1, Ignored)
+    assert ignored.phase == "failed"  # type: ignore[attr-defined]
+
+
+@pytest.mark.parametrize("lost", [None, MISSION_ITEM_REACHED])
+def test_reached_by_item_reached_or_by_position(lost: int | None) -> None:
+    """MISSION_ITEM_REACHED may be lost on a lossy link: the position decides then."""
+    gate = Gate()
+    gate.rule = lambda d, frame: d == "down" and message_id(frame) == lost
+    f = fleet(mavlink_loss=gate)
+    f.run_until(lambda: phase(f) is F.REACHED, limit_s=120)
+    ctl = f.agents[1].controller
+    pos = f.agents[1].session.telemetry.position_m
+    assert pos is not None and distance(pos, ctl.path[-1]) < 6.0
+
+
+@pytest.mark.parametrize("command", ["rtl", "land"])
+def test_an_exit_returns_or_lands_and_a_crashed_vehicle_is_told_nothing(command: str) -> None:
+    gate = Gate()
+    sent: list[int] = []
+    codec = Codec(system_id=1, component_id=1)
+
+    def spy(d: str, frame: bytes) -> bool:
+        if d == "up" and message_id(frame) == mavlink2.MAVLINK_MSG_ID_COMMAND_LONG:
+            sent.extend(int(m.command) for m in codec.decode(frame))
+        return False
+
+    gate.rule = spy
+    sc = scenario()
+    config = BridgeConfig.from_scenario(sc, mesh_section("t", KEY, radio=scenario_radio(sc)))
+    config = replace(config, controller=replace(config.controller, exit_command=command))
+    f = VirtualFleet(sc, config=config, mavlink_loss=gate)
+    f.run_until(lambda: phase(f) is F.FLY)
+    f.run(until=f.now + 15)  # climbed and cruising
+    sent.clear()
+    f.act(1, Action(None, True))
+    f.run(until=f.now + 5)
+    want = mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH if command == "rtl" else mavlink2.MAV_CMD_NAV_LAND
+    assert want in sent and f.of(1, Exited)
+    assert f.vehicles[1].state.mode.value in ("rtl", "land")
+
+    # A crashed vehicle (NF) gets no return command.
+    g = VirtualFleet(sc, config=config, mavlink_loss=gate)
+    g.run_until(lambda: phase(g) is F.FLY)
+    g.vehicles[1].apply_fault(Fault(1, FaultType.NF, Level.SERIOUS))
+    g.run(until=g.now + 2)
+    assert g.agents[1].controller.own is not None
+    assert g.agents[1].controller.own.fault_type is FaultType.NF
+    sent.clear()
+    g.act(1, Action(None, True))
+    g.run(until=g.now + 5)
+    assert want not in sent and g.of(1, Exited)
+
+
+def test_the_evaluation_position_leads_the_vehicle_along_its_path() -> None:
+    """SPEC 3: positions at t + t_d + delta, predicted along the current path."""
+    f = fleet()
+    f.run_until(lambda: phase(f) is F.FLY)
+    f.run(until=f.now + 12)  # cruising straight north to T1
+    sc = f.scenario
+    lead = sc.sitl.cruise_speed_mps * (sc.params.t_d_s + sc.params.delta_s)
+    pos = f.agents[1].session.telemetry.position_m
+    ev = f.agents[1].position
+    assert pos is not None
+    assert ev[1] - pos[1] == pytest.approx(lead, abs=1.0) and abs(ev[0] - pos[0]) < 1.0
+
+
+def test_the_initial_mission_takes_off_then_flies_the_planned_path() -> None:
+    f = fleet()
+    f.run_until(lambda: phase(f) is F.START)
+    items = f.vehicles[1].mission.items
+    assert items[0].command == mavlink2.MAV_CMD_NAV_TAKEOFF
+    (acked,) = f.of(1, MissionAcked)
+    assert acked.initial and acked.items == len(items)  # type: ignore[attr-defined]

@@ -1,0 +1,154 @@
+"""Whole bridges against mock vehicles on virtual time: fault to flown mission.
+
+Each UAV is a real agent (session, controller, protocol) and a real
+`sitl_mock` vehicle, joined in memory (`tests.support.virtual`); the mesh is
+the virtual bus. What is checked comes from outside the code under test:
+the paper's Table 11, the geometry of a hand-made case, and what each
+vehicle itself stores.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import replace
+
+import pytest
+
+from gcs_bridge.agent.config import BridgeConfig, mesh_section, scenario_radio
+from gcs_bridge.agent.controller import Flight
+from gcs_bridge.events import AllocationAgreed, Assessed, MissionAcked, RequestSent
+from gcs_bridge.replan.protocol import digest_of
+from planners.geo import geodetic_to_local
+from planners.model import Fault, FaultType, Level, Scenario, distance
+from planners.scenario import config_path, load_scenario, parse_scenario
+from tests.support.virtual import KEY, VirtualFleet, loss
+
+TABLE_11 = {1: 2, 2: None, 3: None, 4: 4, 5: 3, 6: None, 7: 5}
+
+
+def flown(f: VirtualFleet) -> dict[int, int | None]:
+    """Each UAV's task as its bridge ends (None: it exited)."""
+    out: dict[int, int | None] = {}
+    for uid, a in f.agents.items():
+        ctl = a.controller
+        out[uid] = None if ctl.phase is Flight.EXITED else ctl.task
+    return out
+
+
+def stored_path(f: VirtualFleet, uid: int) -> list[tuple[float, float]]:
+    """The positions of the mission vehicle `uid` stores (local plane)."""
+    return [
+        geodetic_to_local(it.x / 1e7, it.y / 1e7, f.scenario.origin)
+        for it in f.vehicles[uid].mission.items
+    ]
+
+
+def check_missions(f: VirtualFleet) -> None:
+    """Every vehicle stores exactly the last mission its bridge had acknowledged."""
+    for uid, a in f.agents.items():
+        acked = [e for e in f.of(uid, MissionAcked)]
+        if not acked or a.controller.phase is Flight.EXITED:
+            continue
+        last = acked[-1]
+        stored = stored_path(f, uid)
+        if last.initial:  # type: ignore[attr-defined]
+            stored = stored[1:]  # the take-off item
+        assert len(stored) == len(last.waypoints)  # type: ignore[attr-defined]
+        for p, q in zip(stored, last.waypoints, strict=True):  # type: ignore[attr-defined]
+            assert distance(p, q) < 0.05, (uid, p, q)  # 1e-7 degrees is about 1 cm
+
+
+def test_paper_4_2_2_flies_table_11_on_virtual_time() -> None:
+    f = VirtualFleet(load_scenario(config_path("paper_4_2_2.yaml")))
+    f.run(until=200.0)
+    assert flown(f) == TABLE_11
+    check_missions(f)
+    for uid, task in TABLE_11.items():
+        phase = f.agents[uid].controller.phase
+        assert phase is (Flight.REACHED if task is not None else Flight.EXITED), (uid, phase)
+    # every member of a subsystem computed the same assignment
+    digests: dict[int, set[str]] = {}
+    for uid in f.agents:
+        for e in f.of(uid, AllocationAgreed):
+            digests.setdefault(e.sid[0], set()).add(digest_of(e.assignment))  # type: ignore[attr-defined]
+    assert len(digests) == 3 and all(len(d) == 1 for d in digests.values())
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_table_11_through_twenty_percent_mavlink_loss(seed: int) -> None:
+    """Every upload arrives whole through 20 % loss each way. On virtual time
+    the vehicle's 1 Hz heartbeat is 1 Hz of the bridge's clock too (the
+    closed loop at x10 sees ten times as many per watchdog period), and 20 %
+    loss drops three in a row about every two minutes, which the default
+    watchdog (3 missed) rightly calls a lost link: allow 8 here."""
+    sc = load_scenario(config_path("paper_4_2_2.yaml"))
+    config = BridgeConfig.from_scenario(sc, mesh_section("t", KEY, radio=scenario_radio(sc)))
+    config = replace(config, watchdog=replace(config.watchdog, missed=8))
+    f = VirtualFleet(sc, config=config, mavlink_loss=loss(0.2, 0.2, seed))
+    f.run(until=260.0)
+    assert flown(f) == TABLE_11
+    check_missions(f)
+
+
+def crash_case(cruise_mps: float = 10.0) -> Scenario:
+    """U1 crashes at 6 s on the urgent T1; U2 (general T2) is next to it and
+    U3 far off: U2 must take T1 over, and T2 (general) is dropped."""
+    return parse_scenario(
+        {
+            "name": "crash",
+            "comm_radius_m": 600,
+            "uavs": [
+                {"id": 1, "position_m": [0, 0], "task": 1},
+                {"id": 2, "position_m": [150, 0], "task": 2},
+                {"id": 3, "position_m": [3000, 0], "task": 3},
+            ],
+            "tasks": [
+                {"id": 1, "position_m": [0, 900], "priority": "urgent"},
+                {"id": 2, "position_m": [150, 900], "priority": "general"},
+                {"id": 3, "position_m": [3000, 900], "priority": "general"},
+            ],
+            "faults": [{"uav": 1, "type": "NF", "at_s": 6}],
+            "sitl": {"cruise_speed_mps": cruise_mps, "altitude_m": 20},
+        }
+    )
+
+
+def fast(sc: Scenario) -> BridgeConfig:
+    config = BridgeConfig.from_scenario(sc, mesh_section("t", KEY, radio=scenario_radio(sc)))
+    return replace(config, estimator="visibility")
+
+
+def test_fault_to_uploaded_mission_in_well_under_a_second() -> None:
+    sc = crash_case()
+    t0 = time.perf_counter()
+    f = VirtualFleet(sc, config=fast(sc))
+    f.run_until(lambda: len(f.of(2, MissionAcked)) == 2, limit_s=30)
+    wall = time.perf_counter() - t0
+    assert flown(f) == {1: None, 2: 1, 3: 3}
+    (request,) = f.of(1, RequestSent)
+    new = f.of(2, MissionAcked)[-1]
+    # the new mission ends at T1 on the vehicle itself
+    assert distance(stored_path(f, 2)[-1], (0.0, 900.0)) < 1.0
+    # within a heartbeat of the crash plus the protocol's windows (virtual time)
+    assert request.at - 6.0 <= 1.1
+    assert new.at - request.at < 1.0  # type: ignore[attr-defined]
+    print(f"fault to new mission acknowledged: {new.at - 6.0:.3f} s virtual, {wall:.3f} s wall")
+    assert f.agents[3].controller.phase is Flight.FLY  # out of range: untouched
+
+
+def test_range_is_assessed_at_the_speed_the_vehicle_flies() -> None:
+    """The scenario flies at 5 m/s; an AF fault leaves 400 m. The vehicle
+    reports the time it has left (80 s); its bridge must multiply by the same
+    5 m/s (the old default table used 10 m/s and made 800 m of it)."""
+    sc = crash_case(cruise_mps=5.0)
+    sc = replace(sc, faults=(Fault(1, FaultType.AF, Level.SERIOUS, 400.0, 6.0),))
+    assert BridgeConfig.from_scenario(
+        sc, mesh_section("t", KEY, radio=scenario_radio(sc))
+    ).faults.cruise_speed_mps == 5.0
+    f = VirtualFleet(sc, config=fast(sc))
+    f.run(until=9.0)
+    # (The vehicle's MAV_STATE may tell of the fault a message before its
+    # battery does: the assessment settles on the battery's word.)
+    faulty = [e for e in f.of(1, Assessed) if e.level == "serious"]  # type: ignore[attr-defined]
+    assert faulty, "the fault was not seen"
+    assert faulty[-1].range_m == pytest.approx(400.0, abs=5.0)  # type: ignore[attr-defined]

@@ -1,0 +1,187 @@
+"""Whole bridges and mock vehicles joined in memory, on one virtual clock.
+
+Every UAV is a real `gcs_bridge.agent.core.Agent` (session, controller,
+protocol) and a real `sitl_mock.core.VehicleCore`: MAVLink frames really
+cross, encoded and decoded by each side's own pymavlink codec, after a
+per-frame delay and with scripted loss per direction; the agents talk over
+a `VirtualBus` (the same gossip cores, an emulated radio of range R). Time
+is the bus's: vehicle time, agent clock and radio are one virtual clock, so
+a run is deterministic and takes the CPU time of its work only (no sleeps).
+
+    fleet = VirtualFleet(scenario)
+    fleet.run(until=30.0)
+    fleet.events[1]          # every event agent 1 reported, typed
+    fleet.vehicles[1].mission.items   # what vehicle 1 stores now
+"""
+
+from __future__ import annotations
+
+import random
+from collections.abc import Callable
+
+import numpy as np
+
+from gcs_bridge.agent.config import BridgeConfig, mesh_section, scenario_radio
+from gcs_bridge.agent.core import Agent
+from gcs_bridge.events import Event
+from gcs_bridge.mavlink.codec import Codec
+from gcs_bridge.mesh.app import BusHost, MeshApp
+from gcs_bridge.mesh.bus import VirtualBus
+from gcs_bridge.mesh.core import GossipCore
+from gcs_bridge.replan.protocol import Action
+from planners.estimation import path_estimator
+from planners.model import Scenario
+from planners.pipeline import Estimator
+from sitl_mock.core import VehicleConfig, VehicleCore
+from sitl_mock.vehicle import VehicleParams
+
+KEY = bytes(range(32))
+# (uav, "up" to the vehicle or "down" to the bridge, frame, now) -> drop it?
+LossScript = Callable[[int, str, bytes, float], bool]
+
+
+def loss(p_up: float, p_down: float, seed: int = 0) -> LossScript:
+    """Independent loss per frame and direction, from a seeded generator."""
+    rng = random.Random(seed)
+
+    def drop(_uav: int, direction: str, _frame: bytes, _now: float) -> bool:
+        return rng.random() < (p_up if direction == "up" else p_down)
+
+    return drop
+
+
+def message_id(frame: bytes) -> int:
+    """The message id of a MAVLink 2 frame (header bytes 7-9, little-endian)."""
+    return int.from_bytes(frame[7:10], "little")
+
+
+class VirtualFleet:
+    """Agents and vehicles of `scenario`, started at virtual time 0."""
+
+    def __init__(
+        self,
+        scenario: Scenario,
+        *,
+        config: BridgeConfig | None = None,
+        estimator: Estimator | None = None,
+        mavlink_delay_s: float = 0.005,
+        mavlink_loss: LossScript | None = None,
+        seed: int = 0,
+    ) -> None:
+        self.scenario = scenario
+        self.config = config or BridgeConfig.from_scenario(
+            scenario, mesh_section("virtual", KEY, radio=scenario_radio(scenario))
+        )
+        estimate = estimator or path_estimator(scenario, self.config.estimator)
+        self.bus = VirtualBus()
+        self.delay = mavlink_delay_s
+        self.drop = mavlink_loss
+        s = scenario.sitl
+        params = VehicleParams(cruise_speed_mps=s.cruise_speed_mps, takeoff_alt_m=s.altitude_m)
+        starts = scenario.starts or {}
+        self.agents: dict[int, Agent] = {}
+        self.vehicles: dict[int, VehicleCore] = {}
+        self.events: dict[int, list[Event]] = {}
+        self._codec: dict[int, Codec] = {}
+        self._armed: dict[int, float] = {}
+        for u in scenario.uavs:
+            self.vehicles[u.id] = VehicleCore(
+                VehicleConfig(
+                    uav_id=u.id,
+                    position=starts.get(u.id, u.position or (0.0, 0.0)),
+                    origin=scenario.origin,
+                    params=params,
+                    faults=tuple(f for f in scenario.faults if f.uav == u.id),
+                )
+            )
+            agent = Agent(u.id, scenario, self.config, estimate, 0.0)
+            self.agents[u.id] = agent
+            self.events[u.id] = []
+            self._codec[u.id] = Codec()
+            radio = self.config.mesh.make_radio(np.random.default_rng([seed, u.id]))
+            self.bus.join(
+                GossipCore(self.config.mesh.mesh, u.id, _position(agent), radio=radio)
+            )
+        apps: dict[int, MeshApp] = dict(self.agents)
+        self.host = BusHost(
+            self.bus, apps, peer_timeout_s=self.config.mesh.peer_timeout_s, after=self._after
+        )
+        self.host.start()
+        for uid in self.vehicles:
+            self._arm_vehicle(uid)
+
+    def run(self, until: float) -> None:
+        self.bus.run(until=until, max_events=10_000_000)
+
+    def run_until(self, done: Callable[[], bool], limit_s: float = 120.0) -> None:
+        """Step the world until `done()` holds, checked after every action."""
+        end = self.bus.now + limit_s
+        while not done():
+            if self.bus.now > end or not self.bus.step():
+                raise AssertionError(f"not done by virtual time {self.bus.now:.2f}")
+
+    def act(self, uid: int, action: Action) -> None:
+        """Hand agent `uid`'s controller an allocation, as its protocol would."""
+        self.agents[uid].controller.allocate(action, self.bus.now)
+        self.host.emit(uid, ())
+
+    @property
+    def now(self) -> float:
+        return self.bus.now
+
+    def of(self, uid: int, kind: type[Event]) -> list[Event]:
+        """The events of one kind that agent `uid` reported."""
+        return [e for e in self.events[uid] if isinstance(e, kind)]
+
+    # -- the links --------------------------------------------------------------------
+
+    def _dropped(self, uid: int, direction: str, frame: bytes) -> bool:
+        return self.drop is not None and self.drop(uid, direction, frame, self.bus.now)
+
+    def _after(self, uid: int) -> None:
+        """After any input to an agent: its frames to the vehicle, its events."""
+        agent = self.agents.get(uid)
+        if agent is None:
+            return
+        self.events[uid].extend(agent.events())
+        for m in agent.mavlink_to_send():
+            data = self._codec[uid].encode(m)
+            if not self._dropped(uid, "up", data):
+                self.bus.at(self.bus.now + self.delay, lambda d=data: self._to_vehicle(uid, d))
+
+    def _to_vehicle(self, uid: int, data: bytes) -> None:
+        self._from_vehicle(uid, self.vehicles[uid].receive(data, self.bus.now))
+        self._arm_vehicle(uid)
+
+    def _from_vehicle(self, uid: int, frames: list[bytes]) -> None:
+        for f in frames:
+            if not self._dropped(uid, "down", f):
+                self.bus.at(self.bus.now + self.delay, lambda d=f: self._to_agent(uid, d))
+
+    def _to_agent(self, uid: int, data: bytes) -> None:
+        agent = self.agents.get(uid)
+        if agent is None or uid not in self.host.apps:
+            return  # killed
+        out = []
+        for m in self._codec[uid].decode(data):
+            out.extend(agent.receive_mavlink(m, self.bus.now))
+        self.host.emit(uid, out)
+
+    def _arm_vehicle(self, uid: int) -> None:
+        core = self.vehicles[uid]
+        # Strictly later than now: a silent core keeps reporting a stream
+        # deadline it will not serve, which must not stall virtual time.
+        t = max(core.next_timer(), self.bus.now + 1e-3)
+
+        def fire() -> None:
+            if self._armed.get(uid) != t:
+                return  # superseded
+            self._from_vehicle(uid, core.handle_timer(self.bus.now))
+            self._arm_vehicle(uid)
+
+        self._armed[uid] = t
+        self.bus.at(t, fire)
+
+
+def _position(agent: Agent) -> Callable[[float], tuple[float, float]]:
+    return lambda _now: agent.position
