@@ -18,13 +18,11 @@ import argparse
 import asyncio
 import json
 import math
-import os
 import resource
 import socket
 import time
 from dataclasses import asdict, dataclass
 
-os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 from planners.geo import local_to_geodetic

@@ -67,13 +67,11 @@ import functools
 import hashlib
 import logging
 import math
-import os
 import struct
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field, replace
 from typing import Any
 
-os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 from planners.geo import Origin, geodetic_to_local

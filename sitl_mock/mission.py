@@ -41,13 +41,11 @@ from __future__ import annotations
 
 import logging
 import math
-import os
 from collections.abc import Callable
 from dataclasses import dataclass
 from enum import Enum
 from typing import Any
 
-os.environ.setdefault("MAVLINK20", "1")  # before pymavlink: extension fields need MAVLink 2
 from pymavlink.dialects.v20 import common as mavlink
 
 logger = logging.getLogger(__name__)

@@ -43,10 +43,8 @@ range = time_remaining * cruise_speed (to within one cruise-second).
 from __future__ import annotations
 
 import math
-import os
 from typing import Any
 
-os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as mavlink
 
 from planners.geo import Origin, local_to_geodetic

@@ -13,9 +13,13 @@ import sys
 import time
 from typing import Any
 
-from gcs_bridge.mavlink.codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, parse_signing_key
+from gcs_bridge.mavlink.codec import (
+    GCS_COMPONENT_ID,
+    GCS_SYSTEM_ID,
+    mavlink2,
+    parse_signing_key,
+)
 from gcs_bridge.mavlink.files import (
-    MAV_AUTOPILOT_ARDUPILOTMEGA,
     MissionFileError,
     from_vehicle,
     load,
@@ -186,7 +190,7 @@ def run_upload(args: Any) -> int:
     def start(mc: Any, now: float) -> None:
         # ArduPilot keeps home in seq 0 and rewrites it: prepend it, skip it in the readback.
         autopilot = adapter.autopilots.get(mc.target_system)
-        ardupilot = autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA
+        ardupilot = autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
         mc.upload(
             to_vehicle(mission, autopilot),
             now,

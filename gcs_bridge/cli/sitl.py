@@ -11,6 +11,7 @@ from pathlib import Path
 
 from gcs_bridge.sitl.report import format_summary
 from gcs_bridge.sitl.runner import DEFAULT_SCENARIO, closed_loop
+from planners.paths import METHODS
 from planners.scenario import ScenarioError, config_path, load_scenario
 
 
@@ -19,7 +20,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "Closed-loop SITL: start mock vehicles and one bridge agent per UAV as separate "
         "processes, fly the initial missions, apply the scenario's faults, let the fleet "
         "replan over Zenoh, upload the new missions over MAVLink and fly them to the end. "
-        "Without SCENARIO the paper's 4.2.1 case runs."
+        "Without SCENARIO the paper's 4.2.2 case runs."
     )
     parser.add_argument(
         "scenario", nargs="?", help=f"scenario YAML (default: built-in {DEFAULT_SCENARIO})"
@@ -49,7 +50,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="bridge processes (default: one per UAV up to 8, else 4)",
     )
     parser.add_argument(
-        "--estimator", choices=("rrtstar", "visibility", "astar"), default="rrtstar"
+        "--estimator",
+        choices=METHODS,
+        default="rrtstar",
+        help="path estimator of the bridges, for the costs and the flown paths "
+        "(default: %(default)s)",
     )
     parser.add_argument(
         "--radio-loss",

@@ -1,9 +1,11 @@
 """MAVLink side of the bridge: codec, link adapter, telemetry, fault assessment,
 mission client, vehicle commands and mission files.
 
-Importing this package switches pymavlink to MAVLink 2 (``MAVLINK20=1``) before
-pymavlink is imported anywhere through it: pymavlink speaks MAVLink 1 until told
-otherwise, and MAVLink 1 cannot carry extension fields such as ``mission_type``.
+Importing this package switches pymavlink's ``mavutil`` (the connections of
+``link``) to MAVLink 2 (``MAVLINK20=1``), once for every module of the
+package: ``mavutil`` speaks MAVLink 1 until told otherwise, and MAVLink 1
+cannot carry extension fields such as ``mission_type``. The codec imports the
+MAVLink 2 dialect itself; MAV_* constants come from it, never typed again.
 
 Layering (functional core, thin shell):
 

@@ -3,14 +3,14 @@
 Same shape as the mission client: ``submit(...)``, ``receive(message, now)``,
 ``handle_timer(now)``, ``messages_to_send()``, ``get_timer()``, ``poll()``.
 Commands run one at a time per vehicle, in submission order; a resend bumps
-``confirmation`` as the MAVLink command protocol asks. MAV_RESULT_IN_PROGRESS
+``confirmation`` as the MAVLink command protocol asks. mavlink2.MAV_RESULT_IN_PROGRESS
 extends the wait without spending a retry. Any result other than ACCEPTED ends
 that command (and drops the rest of its sequence) with :class:`CommandRejectedError`.
 
 Autopilot differences (both reachable through the standard DO_SET_MODE):
 
 ==============  ==========================================  =====================
-action          PX4 (MAV_AUTOPILOT_PX4 = 12)                ArduPilot (3)
+action          PX4 (mavlink2.MAV_AUTOPILOT_PX4 = 12)                ArduPilot (3)
 ==============  ==========================================  =====================
 start mission   DO_SET_MODE 176: p1 = 1 (custom mode),      DO_SET_MODE 176 with
                 p2 = main mode AUTO 4, p3 = sub mode        p2 = AUTO (Copter 3),
@@ -33,20 +33,6 @@ from gcs_bridge.mavlink.codec import GCS_SYSTEM_ID, MavMessage, mavlink2, msg
 
 log = logging.getLogger(__name__)
 
-MAV_RESULT_ACCEPTED = 0
-MAV_RESULT_IN_PROGRESS = 5
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-MAV_AUTOPILOT_PX4 = 12
-
-MAV_CMD_DO_SET_MODE = 176
-MAV_CMD_MISSION_START = 300
-MAV_CMD_DO_SET_MISSION_CURRENT = 224
-MAV_CMD_NAV_LAND = 21
-MAV_CMD_NAV_RETURN_TO_LAUNCH = 20
-MAV_CMD_NAV_TAKEOFF = 22
-MAV_CMD_COMPONENT_ARM_DISARM = 400
-MAV_CMD_SET_MESSAGE_INTERVAL = 511
-MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 PX4_MAIN_MODE_AUTO = 4
 PX4_AUTO_SUB_MODE_MISSION = 4
 ARDUCOPTER_MODE_AUTO = 3
@@ -92,7 +78,7 @@ class CommandTimeoutError(CommandError):
 class CommandConfig:
     timeout_s: float = 1.5  # per attempt; MAVLink's command protocol leaves it to the GCS
     retries: int = 5
-    in_progress_timeout_s: float = 10.0  # wait after MAV_RESULT_IN_PROGRESS
+    in_progress_timeout_s: float = 10.0  # wait after mavlink2.MAV_RESULT_IN_PROGRESS
 
 
 @dataclass(frozen=True)
@@ -111,49 +97,56 @@ class CommandOutcome:
 
 
 def start_mission(autopilot: int) -> tuple[Command, ...]:
-    if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+    if autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA:
         return (
             Command.of(
-                MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, ARDUCOPTER_MODE_AUTO
+                mavlink2.MAV_CMD_DO_SET_MODE,
+                mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+                ARDUCOPTER_MODE_AUTO,
             ),
-            Command.of(MAV_CMD_MISSION_START, 0, 0),
+            Command.of(mavlink2.MAV_CMD_MISSION_START, 0, 0),
         )
     return (set_mode_px4(PX4_MAIN_MODE_AUTO, PX4_AUTO_SUB_MODE_MISSION),)
 
 
 def set_mode_px4(main_mode: int, sub_mode: int = 0) -> Command:
-    return Command.of(MAV_CMD_DO_SET_MODE, MAV_MODE_FLAG_CUSTOM_MODE_ENABLED, main_mode, sub_mode)
+    return Command.of(
+        mavlink2.MAV_CMD_DO_SET_MODE,
+        mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
+        main_mode,
+        sub_mode,
+    )
 
 
 def set_current(seq: int) -> tuple[Command, ...]:
-    return (Command.of(MAV_CMD_DO_SET_MISSION_CURRENT, seq),)
+    return (Command.of(mavlink2.MAV_CMD_DO_SET_MISSION_CURRENT, seq),)
 
 
 def land() -> tuple[Command, ...]:
-    return (Command.of(MAV_CMD_NAV_LAND),)
+    return (Command.of(mavlink2.MAV_CMD_NAV_LAND),)
 
 
 def return_to_launch() -> tuple[Command, ...]:
-    return (Command.of(MAV_CMD_NAV_RETURN_TO_LAUNCH),)
+    return (Command.of(mavlink2.MAV_CMD_NAV_RETURN_TO_LAUNCH),)
 
 
 def arm(on: bool = True) -> tuple[Command, ...]:
-    return (Command.of(MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if on else 0.0),)
+    return (Command.of(mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 1.0 if on else 0.0),)
 
 
 def stop_streams(message_ids: Sequence[int]) -> tuple[Command, ...]:
     """SET_MESSAGE_INTERVAL -1 (off) for each message: PX4 and ArduPilot honour
     it per link, so other ground stations keep their streams."""
-    return tuple(Command.of(MAV_CMD_SET_MESSAGE_INTERVAL, m, -1) for m in message_ids)
+    return tuple(Command.of(mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL, m, -1) for m in message_ids)
 
 
 def is_stream_request(outcome: CommandOutcome) -> bool:
-    return all(c.command == MAV_CMD_SET_MESSAGE_INTERVAL for c in outcome.commands)
+    return all(c.command == mavlink2.MAV_CMD_SET_MESSAGE_INTERVAL for c in outcome.commands)
 
 
 def takeoff(altitude_m: float) -> tuple[Command, ...]:
     nan = float("nan")  # "use current/default" for pitch, yaw, lat, lon
-    return (Command.of(MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, altitude_m),)
+    return (Command.of(mavlink2.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, nan, nan, nan, altitude_m),)
 
 
 class CommandClient:
@@ -213,10 +206,10 @@ class CommandClient:
             return
         if getattr(m, "target_system", 0) not in (0, self.own_system):
             return
-        if m.result == MAV_RESULT_IN_PROGRESS:
+        if m.result == mavlink2.MAV_RESULT_IN_PROGRESS:
             self._timer = now + self.config.in_progress_timeout_s
             return
-        if m.result != MAV_RESULT_ACCEPTED:
+        if m.result != mavlink2.MAV_RESULT_ACCEPTED:
             self._finish(CommandRejectedError(self._current.command, int(m.result)), now)
             return
         _, rest = self._queue[0]

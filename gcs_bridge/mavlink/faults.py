@@ -60,14 +60,9 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
 
+from gcs_bridge.mavlink.codec import mavlink2
 from gcs_bridge.mavlink.telemetry import Telemetry
 from planners.model import Fault, FaultType, Level
-
-MAV_STATE_CRITICAL = 5
-MAV_STATE_EMERGENCY = 6
-MAV_STATE_FLIGHT_TERMINATION = 8
-MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS = 0x8000
-MAV_SYS_STATUS_SENSOR_BATTERY = 0x2000000
 
 _AF, _NF = FaultType.AF, FaultType.NF
 
@@ -95,9 +90,9 @@ class FaultTable:
 
     cruise_speed_mps: float = 10.0
     nf_system_states: frozenset[int] = frozenset(
-        {MAV_STATE_EMERGENCY, MAV_STATE_FLIGHT_TERMINATION}
+        {mavlink2.MAV_STATE_EMERGENCY, mavlink2.MAV_STATE_FLIGHT_TERMINATION}
     )
-    af_system_states: frozenset[int] = frozenset({MAV_STATE_CRITICAL})
+    af_system_states: frozenset[int] = frozenset({mavlink2.MAV_STATE_CRITICAL})
     critical_level: Level = Level.MODERATE  # AF level of a CRITICAL state with no battery grade
     charge_states: Mapping[int, tuple[FaultType, Level]] = field(
         default_factory=lambda: _DEFAULT_CHARGE

@@ -36,11 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from gcs_bridge.mavlink.mission import (
-    MAV_CMD_NAV_WAYPOINT,
-    MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
-    MissionItem,
-)
+from gcs_bridge.mavlink.codec import mavlink2
+from gcs_bridge.mavlink.mission import MissionItem
 from planners.geo import Origin, geodetic_to_local, local_to_geodetic
 
 FILE_TO_INT_FRAME = {0: 5, 3: 6, 10: 11}
@@ -245,7 +242,7 @@ def write_wpl(mission: MissionFile, *, home_row: bool = True) -> str:
         lat, lon, alt = mission.home or _guess_home(mission.items)
         rows.append(
             MissionItem(
-                command=MAV_CMD_NAV_WAYPOINT,
+                command=mavlink2.MAV_CMD_NAV_WAYPOINT,
                 frame=5,
                 x=round(lat * 1e7),
                 y=round(lon * 1e7),
@@ -302,12 +299,9 @@ def save(mission: MissionFile, path: str | Path) -> None:
 
 # --- autopilot conventions ----------------------------------------------------------
 
-MAV_AUTOPILOT_ARDUPILOTMEGA = 3
-
-
 def home_item(home: Home) -> MissionItem:
     return MissionItem(
-        command=MAV_CMD_NAV_WAYPOINT,
+        command=mavlink2.MAV_CMD_NAV_WAYPOINT,
         frame=5,
         x=round(home[0] * 1e7),
         y=round(home[1] * 1e7),
@@ -317,14 +311,14 @@ def home_item(home: Home) -> MissionItem:
 
 def to_vehicle(mission: MissionFile, autopilot: int | None) -> tuple[MissionItem, ...]:
     """Items as uploaded: ArduPilot's seq 0 is home, so the home goes first there."""
-    if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA:
+    if autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA:
         return (home_item(mission.home or _guess_home(mission.items)), *mission.items)
     return mission.items
 
 
 def from_vehicle(items: Sequence[MissionItem], autopilot: int | None) -> MissionFile:
     """A downloaded mission as a file: ArduPilot's item 0 becomes the home."""
-    if autopilot == MAV_AUTOPILOT_ARDUPILOTMEGA and items:
+    if autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA and items:
         h = items[0]
         return MissionFile(tuple(items[1:]), (float(f"{h.lat:.7f}"), float(f"{h.lon:.7f}"), h.z))
     return MissionFile(tuple(items))
@@ -338,7 +332,7 @@ def waypoints_to_items(
     origin: Origin,
     altitude_m: float,
     *,
-    frame: int = MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
+    frame: int = mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT,
     acceptance_radius_m: float = 0.0,
 ) -> list[MissionItem]:
     """NAV_WAYPOINT items for local-plane points (x east, y north, metres)."""
@@ -347,7 +341,7 @@ def waypoints_to_items(
         lat, lon = local_to_geodetic(x, y, origin)
         out.append(
             MissionItem(
-                command=MAV_CMD_NAV_WAYPOINT,
+                command=mavlink2.MAV_CMD_NAV_WAYPOINT,
                 frame=frame,
                 param2=acceptance_radius_m,
                 param4=math.nan,

@@ -33,6 +33,7 @@ from gcs_bridge.mavlink.codec import (
     GCS_SYSTEM_ID,
     MavMessage,
     accepted,
+    mavlink2,
     msg,
     setup_signing,
     signing_timestamp_from_unix,
@@ -50,16 +51,14 @@ from planners.geo import Origin
 
 log = logging.getLogger(__name__)
 
-MAV_TYPE_GCS = 6
-MAV_AUTOPILOT_INVALID = 8
 T = TypeVar("T")
 
 
 def _gcs_heartbeat() -> MavMessage:
     return msg(
         "HEARTBEAT",
-        type=MAV_TYPE_GCS,
-        autopilot=MAV_AUTOPILOT_INVALID,
+        type=mavlink2.MAV_TYPE_GCS,
+        autopilot=mavlink2.MAV_AUTOPILOT_INVALID,
         system_status=4,
         mavlink_version=3,
     )
@@ -168,7 +167,7 @@ class MavlinkAdapter:
         baud: int = 57600,
         clock: Callable[[], float] = time.monotonic,
     ) -> None:
-        from pymavlink import mavutil  # after codec set MAVLINK20
+        from pymavlink import mavutil  # after gcs_bridge.mavlink set MAVLINK20
 
         self.url = normalize_url(url)
         self.clock = clock
@@ -271,7 +270,7 @@ class MavlinkAdapter:
         def on(m: MavMessage, _now: float) -> None:
             if (
                 m.get_type() == "HEARTBEAT"
-                and m.autopilot != MAV_AUTOPILOT_INVALID
+                and m.autopilot != mavlink2.MAV_AUTOPILOT_INVALID
                 and (system_id is None or m.get_srcSystem() == system_id)
             ):
                 found.append(m.get_srcSystem())

@@ -50,14 +50,7 @@ from gcs_bridge.mavlink.codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MavMessage
 
 log = logging.getLogger(__name__)
 
-MAV_MISSION_ACCEPTED = 0
-MAV_MISSION_ERROR = 1
-MAV_MISSION_TYPE_MISSION = 0
-# Frames whose x/y are latitude/longitude (1e7 degrees in *_INT messages).
 GLOBAL_FRAMES = frozenset({0, 3, 5, 6, 10, 11})
-MAV_FRAME_GLOBAL_RELATIVE_ALT_INT = 6
-MAV_CMD_NAV_WAYPOINT = 16
-
 MISSION_RESULT_NAMES = {
     k: v.name for k, v in mavlink2.enums["MAV_MISSION_RESULT"].items() if v.name
 }
@@ -84,8 +77,8 @@ class MissionItem:
     Equality treats NaN params (the MAVLink "unset" value) as equal.
     """
 
-    command: int = MAV_CMD_NAV_WAYPOINT
-    frame: int = MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
+    command: int = mavlink2.MAV_CMD_NAV_WAYPOINT
+    frame: int = mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT
     param1: float = 0.0
     param2: float = 0.0
     param3: float = 0.0
@@ -291,7 +284,7 @@ class MissionClient:
         *,
         own_system: int = GCS_SYSTEM_ID,
         own_component: int = GCS_COMPONENT_ID,
-        mission_type: int = MAV_MISSION_TYPE_MISSION,
+        mission_type: int = mavlink2.MAV_MISSION_TYPE_MISSION,
         config: MissionConfig | None = None,
     ) -> None:
         self.target_system = target_system
@@ -483,10 +476,10 @@ class MissionClient:
     def _on_ack(self, m: MavMessage, now: float) -> None:
         result = int(m.type)
         if self._phase in (_Phase.DOWN_COUNT, _Phase.DOWN_ITEMS):
-            if result != MAV_MISSION_ACCEPTED:
+            if result != mavlink2.MAV_MISSION_ACCEPTED:
                 self._retry_or_fail(MissionNackError(result, self._operation.value), now)
             return
-        if result != MAV_MISSION_ACCEPTED:
+        if result != mavlink2.MAV_MISSION_ACCEPTED:
             self._retry_or_fail(MissionNackError(result, self._operation.value), now)
             return
         if self._phase is _Phase.CLEAR or (self._phase is _Phase.UP_ITEMS and self._sent_last):
@@ -592,7 +585,7 @@ class MissionClient:
                 "MISSION_ACK",
                 target_system=self.target_system,
                 target_component=self.target_component,
-                type=MAV_MISSION_ACCEPTED,
+                type=mavlink2.MAV_MISSION_ACCEPTED,
                 mission_type=self.mission_type,
             )
         )

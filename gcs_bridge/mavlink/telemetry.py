@@ -17,13 +17,10 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass, replace
 
-from gcs_bridge.mavlink.codec import MavMessage
+from gcs_bridge.mavlink.codec import MavMessage, mavlink2
 from planners.geo import Origin, geodetic_to_local
 
 log = logging.getLogger(__name__)
-
-MAV_MODE_FLAG_SAFETY_ARMED = 128
-
 
 @dataclass(frozen=True)
 class Battery:
@@ -63,7 +60,7 @@ class Telemetry:
 
     @property
     def armed(self) -> bool:
-        return bool(self.base_mode & MAV_MODE_FLAG_SAFETY_ARMED)
+        return bool(self.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED)
 
     @property
     def px4_mode(self) -> tuple[int, int]:

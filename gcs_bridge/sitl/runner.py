@@ -39,7 +39,11 @@ from planners.scenario import load_scenario
 
 log = logging.getLogger(__name__)
 
-DEFAULT_SCENARIO = "paper_4_2_1.yaml"
+# The paper's 4.2.2 case shows the whole chain with our own path lengths: a
+# fault, a subsystem, a new mission uploaded, read back and flown (U1 takes
+# T2), UAVs returning (U2) and crashed (U3, U6). In 4.2.1 our lengths leave
+# only U1 without its task, and it just returns.
+DEFAULT_SCENARIO = "paper_4_2_2.yaml"
 SIM_SWARM_KEY = bytes(range(32))  # loopback SITL only; real swarms set their own
 
 

@@ -9,7 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from gcs_bridge.mavlink import commands as cmd
-from gcs_bridge.mavlink.codec import Codec, msg, parse_signing_key
+from gcs_bridge.mavlink.codec import Codec, mavlink2, msg, parse_signing_key
 from gcs_bridge.mavlink.faults import Cause, FaultTable, assess
 from gcs_bridge.mavlink.telemetry import (
     Battery,
@@ -149,7 +149,7 @@ def test_watchdog() -> None:
 
 def test_command_client_retries_and_in_progress() -> None:
     c = cmd.CommandClient(1, config=cmd.CommandConfig(timeout_s=1.0, retries=2))
-    c.submit(cmd.start_mission(cmd.MAV_AUTOPILOT_ARDUPILOTMEGA), 0.0)
+    c.submit(cmd.start_mission(mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA), 0.0)
     first = c.messages_to_send()
     assert [(m.command, m.confirmation) for m in first] == [(176, 0)]
     c.handle_timer(1.0)
@@ -170,7 +170,7 @@ def test_command_client_retries_and_in_progress() -> None:
 
 
 def test_px4_start_mission_is_one_set_mode() -> None:
-    (c,) = cmd.start_mission(cmd.MAV_AUTOPILOT_PX4)
+    (c,) = cmd.start_mission(mavlink2.MAV_AUTOPILOT_PX4)
     assert c.command == 176 and c.params[:3] == (1.0, 4.0, 4.0)
 
 

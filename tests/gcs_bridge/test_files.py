@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import pytest
@@ -131,7 +130,6 @@ def test_wpl_errors() -> None:
 
 
 def test_wpl_loads_in_pymavlink_mavwp(tmp_path: Path) -> None:
-    os.environ["MAVLINK20"] = "1"
     from pymavlink import mavwp
 
     m = sample()

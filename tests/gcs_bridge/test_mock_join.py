@@ -13,6 +13,7 @@ import pytest
 from mockjoin import Join
 
 from gcs_bridge.mavlink import commands as cmd
+from gcs_bridge.mavlink.codec import mavlink2
 from gcs_bridge.mavlink.faults import Cause, FaultTable
 from gcs_bridge.mavlink.files import waypoints_to_items
 from gcs_bridge.mavlink.mission import MissionItem
@@ -48,7 +49,7 @@ def test_commands_fly_the_mission() -> None:
     j.session.mission.upload(items, j.now)
     assert j.run_until(j.session.mission.poll).ok
     autopilot = j.session.telemetry.autopilot
-    assert autopilot == cmd.MAV_AUTOPILOT_PX4
+    assert autopilot == mavlink2.MAV_AUTOPILOT_PX4
     for seq in (cmd.arm(), cmd.takeoff(10.0), cmd.start_mission(autopilot)):
         j.session.commands.submit(seq, j.now)
         out = j.run_until(j.session.commands.poll)
