@@ -21,11 +21,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
-import random
-import select
-import socket
 import statistics
-import threading
 import time
 from typing import Any
 
@@ -33,6 +29,7 @@ from gcs_bridge.mavlink.files import waypoints_to_items
 from gcs_bridge.mavlink.link import MavlinkAdapter
 from gcs_bridge.mavlink.mission import MissionItem
 from gcs_bridge.sitl.ports import free_udp_base
+from gcs_bridge.sitl.relay import RelayThread
 
 log = logging.getLogger(__name__)
 ORIGIN = (47.397742, 8.545594, 488.0)
@@ -56,50 +53,6 @@ def _serve(base_port: int, duration_s: float, q: Any) -> None:  # pragma: no cov
     asyncio.run(main())
 
 
-class _Relay:
-    """vehicle <-> relay <-> client on 127.0.0.1, dropping datagrams with ``p_drop`` each way.
-
-    The vehicle sends to ``vehicle_port``; the relay forwards to ``client_port``
-    from a second socket, where the client's replies arrive.
-    """
-
-    def __init__(self, vehicle_port: int, client_port: int, p_drop: float, seed: int) -> None:
-        self.p_drop = p_drop
-        self.rng = random.Random(seed)
-        self.client_addr = ("127.0.0.1", client_port)
-        self.vside = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.vside.bind(("127.0.0.1", vehicle_port))
-        self.cside = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        self.cside.bind(("127.0.0.1", 0))
-        self.vehicle_addr: tuple[str, int] | None = None
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, daemon=True)
-        self._thread.start()
-
-    def _run(self) -> None:
-        while not self._stop.is_set():
-            ready, _, _ = select.select([self.vside, self.cside], [], [], 0.05)
-            for sock in ready:
-                try:
-                    data, addr = sock.recvfrom(65535)
-                    if sock is self.vside:
-                        self.vehicle_addr = addr
-                    if self.rng.random() < self.p_drop:
-                        continue
-                    if sock is self.vside:
-                        self.cside.sendto(data, self.client_addr)
-                    elif self.vehicle_addr is not None:
-                        self.vside.sendto(data, self.vehicle_addr)
-                except OSError:
-                    continue
-
-    def close(self) -> None:
-        self._stop.set()
-        self._thread.join(2)
-        self.vside.close()
-        self.cside.close()
-
-
 def _mission(n: int, k: int) -> list[MissionItem]:
     pts = [(20.0 * (i % 10) + k, 20.0 * (i // 10) - k) for i in range(n)]
     return waypoints_to_items(pts, ORIGIN, 20.0 + k % 5, acceptance_radius_m=2.0)
@@ -115,15 +68,13 @@ def _session(base: int, n_items: int, reps: int, seed: int, lossy: float) -> dic
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
     proc = ctx.Process(target=_serve, args=(base, 900.0, q), daemon=True)
-    relays: list[_Relay] = []
+    relays: RelayThread | None = None
     ours_port, mavsdk_port = base + 1, base + 2
     if lossy:
         relay_base = free_udp_base([1, 2], avoid=base)
         ours_port, mavsdk_port = relay_base + 1, relay_base + 2
-        relays = [
-            _Relay(base + 1, ours_port, lossy, seed),
-            _Relay(base + 2, mavsdk_port, lossy, seed + 1),
-        ]
+        pairs = [(base + 1, ours_port), (base + 2, mavsdk_port)]
+        relays = RelayThread(pairs, lossy, seed=seed)
     ours = MavlinkAdapter(f"udpin:127.0.0.1:{ours_port}")
     gcs = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
     times: dict[str, list[float]] = {"ours": [], "mavsdk": []}
@@ -150,8 +101,8 @@ def _session(base: int, n_items: int, reps: int, seed: int, lossy: float) -> dic
     finally:
         ours.close()
         gcs.destroy()
-        for relay in relays:
-            relay.close()
+        if relays is not None:
+            relays.close()
         proc.kill()
         proc.join(5)
 

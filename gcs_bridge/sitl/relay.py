@@ -1,29 +1,38 @@
-"""A lossy, jittery UDP relay between each vehicle and its bridge (SITL faults).
+"""A lossy, jittery UDP relay between a vehicle and its ground station (MAVLink faults).
 
-For vehicle I the relay listens where the vehicle sends (the GCS port of the
-PX4 layout) and forwards to the bridge's own port; the bridge's replies go
+For one vehicle the relay listens where the vehicle sends (the GCS port of
+the PX4 layout, or an ephemeral port) and forwards to the ground station's
+port from a second socket, where the ground station's replies arrive and go
 back to the vehicle's address. Each datagram is dropped with probability
 `loss` and delayed by a uniform 0..`jitter_s` (so datagrams also reorder),
-independently in both directions, from a seeded generator.
+independently in both directions, from a seeded generator. Counters per
+direction (`DOWN` vehicle to GCS, `UP` GCS to vehicle) show that loss really
+happened.
+
+Three ways to run relays, one implementation: `open_relay` in an asyncio
+program, `RelayThread` beside blocking code (tests, benchmarks), and
+`relay_main` as the closed loop's relay process.
 """
 
 from __future__ import annotations
 
 import asyncio
-import os
 import random
 import signal
 import threading
-import time
 from collections.abc import Sequence
 from typing import Any
 
+from gcs_bridge.sitl.stopflag import stop_on_flag
+
 Addr = tuple[str, int]
+DOWN, UP = 0, 1  # vehicle -> GCS, GCS -> vehicle
+HOST = "127.0.0.1"
 
 
 class _Side(asyncio.DatagramProtocol):
-    def __init__(self, relay: LossyRelay, name: str) -> None:
-        self.relay, self.name = relay, name
+    def __init__(self, relay: LossyRelay, direction: int) -> None:
+        self.relay, self.direction = relay, direction  # the direction of what arrives here
         self.transport: asyncio.DatagramTransport | None = None
         self.peer: Addr | None = None  # who last sent to this side
 
@@ -36,63 +45,135 @@ class _Side(asyncio.DatagramProtocol):
 
 
 class LossyRelay:
-    """One vehicle's link: `vehicle_port` (where it sends) <-> `bridge_port`."""
+    """One vehicle's link: the vehicle sends to `vehicle_port`, the GCS listens on `gcs_port`."""
 
     def __init__(self, loss: float, jitter_s: float, rng: random.Random) -> None:
+        if not 0.0 <= loss < 1.0 or jitter_s < 0:
+            raise ValueError(f"loss must be in [0, 1) and jitter >= 0, got {loss}, {jitter_s}")
         self.loss, self.jitter_s, self.rng = loss, jitter_s, rng
-        self.vehicle_side = _Side(self, "vehicle")
-        self.bridge_side = _Side(self, "bridge")
-        self.bridge_addr: Addr = ("127.0.0.1", 0)
-        self.forwarded = self.dropped = 0
+        self.vehicle_side = _Side(self, DOWN)
+        self.gcs_side = _Side(self, UP)
+        self.gcs_addr: Addr = (HOST, 0)
+        self.forwarded = [0, 0]
+        self.dropped = [0, 0]
 
-    async def open(self, vehicle_port: int, bridge_port: int) -> None:
+    @property
+    def vehicle_port(self) -> int:
+        """Where the vehicle must send (useful when it was opened on port 0)."""
+        assert self.vehicle_side.transport is not None
+        return int(self.vehicle_side.transport.get_extra_info("sockname")[1])
+
+    async def open(self, vehicle_port: int, gcs_port: int) -> None:
         loop = asyncio.get_running_loop()
-        await loop.create_datagram_endpoint(lambda: self.vehicle_side,
-                                            local_addr=("127.0.0.1", vehicle_port))
-        await loop.create_datagram_endpoint(lambda: self.bridge_side,
-                                            local_addr=("127.0.0.1", 0))
-        self.bridge_addr = ("127.0.0.1", bridge_port)
+        await loop.create_datagram_endpoint(
+            lambda: self.vehicle_side, local_addr=(HOST, vehicle_port)
+        )
+        await loop.create_datagram_endpoint(lambda: self.gcs_side, local_addr=(HOST, 0))
+        self.gcs_addr = (HOST, gcs_port)
 
     def forward(self, side: _Side, data: bytes) -> None:
+        d = side.direction
         if self.rng.random() < self.loss:
-            self.dropped += 1
+            self.dropped[d] += 1
             return
-        out, to = ((self.bridge_side, self.bridge_addr) if side is self.vehicle_side
-                   else (self.vehicle_side, self.vehicle_side.peer))
+        to: Addr | None
+        if d == DOWN:
+            out, to = self.gcs_side, self.gcs_addr
+        else:
+            out, to = self.vehicle_side, self.vehicle_side.peer
         if to is None or out.transport is None:
             return
-        self.forwarded += 1
+        self.forwarded[d] += 1
         delay = self.rng.uniform(0.0, self.jitter_s)
-        asyncio.get_running_loop().call_later(delay, out.transport.sendto, data, to)
+        if delay > 0:
+            asyncio.get_running_loop().call_later(delay, out.transport.sendto, data, to)
+        else:
+            out.transport.sendto(data, to)
 
     def close(self) -> None:
-        for s in (self.vehicle_side, self.bridge_side):
+        for s in (self.vehicle_side, self.gcs_side):
             if s.transport is not None:
                 s.transport.close()
 
 
-def relay_main(pairs: Sequence[tuple[int, int]], loss: float, jitter_s: float, seed: int,
-               ready: Any, stop_evt: Any) -> None:
-    """Process entry: relays for (vehicle_port, bridge_port) pairs until `stop_evt`."""
+async def open_relays(
+    pairs: Sequence[tuple[int, int]], loss: float, jitter_s: float, seed: int
+) -> list[LossyRelay]:
+    """One relay per (vehicle_port, gcs_port), each with its own seeded generator."""
+    relays: list[LossyRelay] = []
+    try:
+        for k, (vport, gport) in enumerate(pairs):
+            r = LossyRelay(loss, jitter_s, random.Random(seed * 1000 + k))
+            relays.append(r)
+            await r.open(vport, gport)
+    except BaseException:
+        for r in relays:
+            r.close()
+        raise
+    return relays
+
+
+class RelayThread:
+    """Relays on an event loop of their own, in a background thread."""
+
+    def __init__(
+        self, pairs: Sequence[tuple[int, int]], loss: float, jitter_s: float = 0.0, seed: int = 0
+    ) -> None:
+        self.relays: list[LossyRelay] = []
+        self._loop = asyncio.new_event_loop()
+        self._error: BaseException | None = None
+        ready = threading.Event()
+
+        def run() -> None:
+            asyncio.set_event_loop(self._loop)
+            try:
+                self.relays = self._loop.run_until_complete(
+                    open_relays(pairs, loss, jitter_s, seed)
+                )
+            except BaseException as exc:  # reported to the constructor
+                self._error = exc
+            ready.set()
+            if self._error is None:
+                self._loop.run_forever()
+            for r in self.relays:
+                r.close()
+            self._loop.run_until_complete(asyncio.sleep(0))  # let the transports close
+            self._loop.close()
+
+        self._thread = threading.Thread(target=run, daemon=True)
+        self._thread.start()
+        ready.wait(10)
+        if self._error is not None:
+            self._thread.join(5)
+            raise self._error
+
+    def close(self) -> None:
+        if self._thread.is_alive():
+            self._loop.call_soon_threadsafe(self._loop.stop)
+            self._thread.join(5)
+
+    def __enter__(self) -> RelayThread:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def relay_main(
+    pairs: Sequence[tuple[int, int]],
+    loss: float,
+    jitter_s: float,
+    seed: int,
+    ready: Any,
+    stop_evt: Any,
+) -> None:
+    """Process entry: relays for (vehicle_port, gcs_port) pairs until `stop_evt`."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
 
     async def serve() -> None:
-        loop = asyncio.get_running_loop()
-        stop = asyncio.Event()
-
-        def watch() -> None:
-            parent = os.getppid()
-            while not stop_evt.value and os.getppid() == parent:  # see sitl_cmd.wait_for_flag
-                time.sleep(0.05)
-            loop.call_soon_threadsafe(stop.set)
-
-        threading.Thread(target=watch, daemon=True).start()
-        relays = []
+        stop = stop_on_flag(stop_evt)
+        relays = await open_relays(pairs, loss, jitter_s, seed)
         try:
-            for k, (vport, bport) in enumerate(pairs):
-                r = LossyRelay(loss, jitter_s, random.Random(seed * 1000 + k))
-                await r.open(vport, bport)
-                relays.append(r)
             ready.set()
             await stop.wait()
         finally:

@@ -21,7 +21,6 @@ import os
 import queue
 import signal
 import sys
-import threading
 import time
 from collections.abc import Mapping, Sequence
 from pathlib import Path
@@ -34,6 +33,7 @@ from gcs_bridge.events import BridgeCrashed, BridgesReady, Event, MockReady
 from gcs_bridge.sitl.ports import free_tcp_port, free_udp_base
 from gcs_bridge.sitl.report import build_report
 from gcs_bridge.sitl.state import RunState, UavRecord
+from gcs_bridge.sitl.stopflag import stop_on_flag
 from planners.paths import Method
 from planners.scenario import load_scenario
 
@@ -48,23 +48,6 @@ SIM_SWARM_KEY = bytes(range(32))  # loopback SITL only; real swarms set their ow
 
 
 # --- child processes (spawned: Zenoh breaks after fork) ------------------------------
-
-
-def _watch_stop(stop_evt: Any, loop: asyncio.AbstractEventLoop, stop: asyncio.Event) -> None:
-    wait_for_flag(stop_evt)
-    loop.call_soon_threadsafe(stop.set)
-
-
-def wait_for_flag(flag: Any) -> None:
-    """Wait until a shared `ctx.Value("b", lock=False)` is set.
-
-    A plain shared byte, polled: an mp.Event's set() waits for every waiter
-    to wake up, which a SIGSTOPped or SIGKILLed child never does. A child
-    whose runner died (SIGKILL leaves no time to clean up) stops as well.
-    """
-    parent = os.getppid()
-    while not flag.value and os.getppid() == parent:  # an orphan stops too
-        time.sleep(0.05)
 
 
 def mock_main(
@@ -102,8 +85,7 @@ def mock_main(
 
     async def serve() -> None:
         loop = asyncio.get_running_loop()
-        stop = asyncio.Event()
-        threading.Thread(target=_watch_stop, args=(stop_evt, loop, stop), daemon=True).start()
+        stop = stop_on_flag(stop_evt)
         fleet = await Fleet.start(
             configs,
             base_port=base_port,
@@ -139,9 +121,7 @@ def bridge_main(
     config = BridgeConfig.from_scenario(sc, mesh_section, estimator=estimator)
 
     async def serve() -> None:
-        loop = asyncio.get_running_loop()
-        stop = asyncio.Event()
-        threading.Thread(target=_watch_stop, args=(stop_evt, loop, stop), daemon=True).start()
+        stop = stop_on_flag(stop_evt)
         await run_bridges(
             sc,
             [AgentSpec(u, c) for u, c in specs],

@@ -9,13 +9,14 @@ radio links); retries and restarts are the defaults. The mock keeps PX4's
 from __future__ import annotations
 
 import pytest
-from mockproc import LossyRelay, start_mock, stop
+from mockproc import start_mock, stop
 
 from gcs_bridge.mavlink import commands as cmd
 from gcs_bridge.mavlink.files import waypoints_to_items
 from gcs_bridge.mavlink.link import MavlinkAdapter
 from gcs_bridge.mavlink.mission import MissionConfig
 from gcs_bridge.mavlink.telemetry import WatchdogConfig
+from gcs_bridge.sitl.relay import DOWN, UP, RelayThread
 from planners.model import FaultType, Level
 
 pytestmark = pytest.mark.network
@@ -25,7 +26,8 @@ FAST = MissionConfig(timeout_s=0.3, item_timeout_s=0.05)
 
 def _uploads(n: int) -> None:
     adapter = MavlinkAdapter("udpin:127.0.0.1:0")
-    relay = LossyRelay(adapter.conn.port.getsockname()[1], p_drop=0.2, seed=n)
+    relays = RelayThread([(0, adapter.conn.port.getsockname()[1])], 0.2, seed=n)
+    relay = relays.relays[0]
     proc, _ = start_mock(relay.vehicle_port - 1, [1], duration_s=60.0 + 10.0 * n)
     try:
         sysid = adapter.wait_heartbeat(30, system_id=1)
@@ -36,10 +38,10 @@ def _uploads(n: int) -> None:
             out = adapter.upload(items, verify=True, timeout_s=120)
             assert out.ok and out.verified, (k, out.error)
             assert out.items == tuple(items)
-        assert relay.dropped[0] > 0 and relay.dropped[1] > 0  # loss really happened both ways
+        assert relay.dropped[DOWN] > 0 and relay.dropped[UP] > 0  # loss really happened both ways
     finally:
         stop(proc)
-        relay.close()
+        relays.close()
         adapter.close()
 
 
