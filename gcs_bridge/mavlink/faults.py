@@ -62,7 +62,7 @@ from types import MappingProxyType
 
 from gcs_bridge.mavlink.codec import mavlink2
 from gcs_bridge.mavlink.telemetry import Telemetry
-from planners.model import Fault, FaultType, Level
+from planners.model import FaultType, Level
 
 _AF, _NF = FaultType.AF, FaultType.NF
 
@@ -116,12 +116,6 @@ class Assessment:
     @property
     def healthy(self) -> bool:
         return self.fault_type is None
-
-    def to_fault(self, uav: int, at_s: float = 0.0) -> Fault | None:
-        if self.fault_type is None:
-            return None
-        rng = None if math.isinf(self.range_m) else self.range_m
-        return Fault(uav, self.fault_type, self.level, rng, at_s)
 
 
 def _rank(grade: tuple[FaultType, Level]) -> tuple[int, int]:

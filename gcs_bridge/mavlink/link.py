@@ -10,19 +10,16 @@ back ``messages_to_send()`` and ``get_timer()``.
 Concurrency decision: **no thread**. The adapter is a non-blocking poll the
 caller drives: ``poll()`` reads every pending frame, feeds the session, runs
 due timers and sends what the session produced, then returns the next
-deadline. The socket's ``fileno()`` is exposed so an asyncio program with many
-links can ``loop.add_reader(fd, adapter.poll)`` and ``loop.call_at`` the
-returned deadline; :meth:`MavlinkAdapter.run_until_async` is a ready-made
-loop for one link, :meth:`run_until` a blocking one (``select`` on the fd).
-Everything runs in the caller's thread, so the cores need no locks.
+deadline; :meth:`run_until` is a blocking loop on it (``select`` on the fd),
+for the command line. An asyncio program uses the adapter as a transport
+only (``receive_all``, ``send``, ``fileno`` for ``loop.add_reader``), as the
+bridge host does (`gcs_bridge.agent.host`). Everything runs in the caller's
+thread, so the cores need no locks.
 """
 
 from __future__ import annotations
 
-import asyncio
-import contextlib
 import logging
-import math
 import select
 import time
 from collections.abc import Callable, Sequence
@@ -306,42 +303,6 @@ class MavlinkAdapter:
             if self.clock() > end:
                 raise LinkError(f"timed out after {timeout_s} s on {self.url}")
             self._wait(deadline, 0.05)
-
-    async def run_until_async(self, done: Callable[[], T | None], timeout_s: float) -> T:
-        """The same loop for asyncio: many adapters can run in one event loop.
-
-        Wakes on the socket (``loop.add_reader``) or at the session's next
-        deadline, whichever comes first; without a file descriptor (some
-        serial ports on Windows) it polls every 5 ms.
-        """
-        loop = asyncio.get_running_loop()
-        readable = asyncio.Event()
-        fd = self.fileno()
-        if fd is not None:
-            loop.add_reader(fd, readable.set)
-        try:
-            end = self.clock() + timeout_s
-            while True:
-                readable.clear()
-                deadline = self.poll()
-                result = done()
-                if result is not None:
-                    return result
-                if self.clock() > end:
-                    raise LinkError(f"timed out after {timeout_s} s on {self.url}")
-                wait = 0.05 if deadline is None else max(0.0, deadline - self.clock())
-                if fd is None:
-                    wait = min(wait, 0.005)
-                with contextlib.suppress(TimeoutError):
-                    await asyncio.wait_for(readable.wait(), min(wait, 0.05))
-        finally:
-            if fd is not None:
-                loop.remove_reader(fd)
-
-    async def serve_async(self, stop: asyncio.Event) -> None:
-        """Keep the link alive (telemetry, watchdog, our heartbeat, transfers
-        started on the session) until ``stop`` is set."""
-        await self.run_until_async(lambda: True if stop.is_set() else None, math.inf)
 
     # --- blocking conveniences (CLI, tests) ------------------------------------------
 

@@ -15,7 +15,7 @@ range is unknown, an estimate's `(None, None)` that the task is unreachable.
 from __future__ import annotations
 
 import math
-from typing import Any, Final
+from typing import Final
 
 import msgspec
 
@@ -154,11 +154,6 @@ def from_estimate(e: Estimate) -> PathEstimate:
     if length is None:
         return PathEstimate(math.inf, (), math.inf)
     return PathEstimate(length, (), math.inf if cost is None else cost)
-
-
-def as_builtins(message: Any) -> Any:
-    """Plain JSON data (for reports and event lines)."""
-    return msgspec.to_builtins(message)
 
 
 def wire_point(p: Point) -> tuple[float, float] | None:

@@ -88,10 +88,6 @@ def turn_angles_deg(points: Sequence[Point]) -> list[float]:
     return out
 
 
-def circles_of(obstacles: Sequence[Obstacle], margin: float = 0.0) -> tuple[Circle, ...]:
-    return tuple(Circle(o.center[0], o.center[1], o.radius + margin) for o in obstacles)
-
-
 def inflate(
     obstacles: Sequence[Obstacle], margin: float, start: Point, goal: Point
 ) -> tuple[Circle, ...]:

@@ -71,8 +71,6 @@ def test_worst_indication_wins(status: int, charge: int, lost: bool) -> None:
     a = assess(tel(status, charge), lost)
     if lost or status in (6, 8) or charge in (5, 6):
         assert a.fault_type is NF and a.level is Level.SERIOUS
-    fault = a.to_fault(7)
-    assert (fault is None) == a.healthy
     if lost:
         assert a.cause is Cause.LINK_LOST or a.fault_type is NF
 

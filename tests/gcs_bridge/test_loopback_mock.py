@@ -88,52 +88,6 @@ def test_faults_and_silence_over_udp() -> None:
 
 
 @pytest.mark.timeout(120)
-def test_many_links_in_one_event_loop() -> None:
-    """Two vehicles, two adapters, one asyncio loop: uploads run concurrently."""
-    import asyncio
-
-    from gcs_bridge.sitl.ports import free_udp_base
-
-    base = free_udp_base([1, 2])
-    adapters = [MavlinkAdapter(f"udpin:127.0.0.1:{base + 1 + i}") for i in range(2)]
-    proc, _ = start_mock(base, [1, 2])
-    try:
-        for i, a in enumerate(adapters):
-            a.attach(a.wait_heartbeat(30, system_id=i + 1))
-
-        async def one(i: int, a: MavlinkAdapter) -> object:
-            pts = [(15.0 * k, 7.0 * i) for k in range(30)]
-            items = waypoints_to_items(pts, ORIGIN, 15.0 + i)
-            assert a.session is not None
-            a.session.mission.upload(items, a.clock(), verify=True)
-            out = await a.run_until_async(a.session.mission.poll, 60)
-            return out.ok and out.items == tuple(items)
-
-        async def both() -> list[object]:
-            return list(await asyncio.gather(*(one(i, a) for i, a in enumerate(adapters))))
-
-        assert asyncio.run(both()) == [True, True]
-
-        async def serve_then_stop() -> None:
-            stop = asyncio.Event()
-            tasks = [asyncio.create_task(a.serve_async(stop)) for a in adapters]
-            await asyncio.sleep(1.5)
-            stop.set()
-            await asyncio.gather(*tasks)
-
-        before = [a.session.telemetry.heartbeat_at for a in adapters]  # type: ignore[union-attr]
-        asyncio.run(serve_then_stop())
-        after = [a.session.telemetry.heartbeat_at for a in adapters]  # type: ignore[union-attr]
-        # heartbeats (1 Hz) kept arriving on both links while served
-        assert None not in after, (before, after)
-        assert all(y is None or x > y for x, y in zip(after, before, strict=True))
-    finally:
-        stop(proc)
-        for a in adapters:
-            a.close()
-
-
-@pytest.mark.timeout(120)
 def test_signed_link_and_wrong_key() -> None:
     """With MAVLink 2 signing on both sides uploads work; with a wrong key the
     vehicle's unsigned-accepted HEARTBEAT still arrives but every mission frame

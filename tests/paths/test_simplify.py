@@ -6,7 +6,7 @@ import numpy as np
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planners.paths.geometry import circles_of
+from planners.paths.geometry import Circle
 from planners.paths.simplify import simplify_path
 
 from .helpers import AREA, length, min_clearance, random_field
@@ -31,7 +31,7 @@ def _wander(rng: np.random.Generator, s, g, circles, n: int = 30):  # type: igno
 def test_simplify_shortens_and_stays_free(seed: int, rounds: int) -> None:
     rng = np.random.default_rng(seed)
     obstacles, s, g = random_field(rng)
-    circles = circles_of(obstacles)
+    circles = tuple(Circle(o.center[0], o.center[1], o.radius) for o in obstacles)
     raw = _wander(rng, s, g, circles)
     if raw is None:
         return

@@ -17,12 +17,12 @@ from collections import Counter
 from collections.abc import Mapping, Sequence
 from typing import Any
 
+import msgspec
 import numpy as np
 
 from gcs_bridge.mesh.app import run_app
 from gcs_bridge.mesh.config import load_mesh_settings
 from gcs_bridge.mesh.zenoh_adapter import AsyncMesh
-from gcs_bridge.replan.messages import as_builtins
 from gcs_bridge.replan.protocol import ProtocolConfig, ReplanProtocol
 from planners.estimation import path_estimator
 from planners.pipeline import scenario_estimator
@@ -87,7 +87,7 @@ async def run_agents(
     return {
         i: {
             "actions": [a.task for a in app.actions],
-            "inputs": as_builtins(app.last_inputs),
+            "inputs": msgspec.to_builtins(app.last_inputs),
             "events": [(e.name, e.at, e.to_json()) for e in app.events],
             "session_open": app.session is not None,
             "sent": dict(sent[i]),
