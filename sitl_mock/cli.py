@@ -25,7 +25,7 @@ import sys
 from pathlib import Path
 
 from sitl_mock.adapter import DEFAULT_BASE_PORT, Fleet, signing_timestamp_now
-from sitl_mock.core import VehicleConfig
+from sitl_mock.core import VehicleConfig, scenario_vehicles
 from sitl_mock.vehicle import VehicleParams
 
 logger = logging.getLogger(__name__)
@@ -88,23 +88,14 @@ def build_configs(args: argparse.Namespace) -> list[VehicleConfig]:
         from planners.scenario import load_scenario
 
         sc = load_scenario(args.scenario)
-        # Same vehicles as `uav-replan sitl` flies: launch points and speeds from the scenario.
-        params = VehicleParams(
-            cruise_speed_mps=args.cruise_speed or sc.sitl.cruise_speed_mps,
-            takeoff_alt_m=sc.sitl.altitude_m,
-        )
-        starts = sc.starts or {}
-        out = []
-        for u in sc.uavs:
-            pos = starts.get(u.id, u.position)
-            if pos is None:
-                raise CliError(f"{sc.source}: uav {u.id} has no position; the mock needs one")
-            faults = tuple(f for f in sc.faults if f.uav == u.id)
-            out.append(VehicleConfig(
-                uav_id=u.id, position=pos, origin=sc.origin, params=params,
-                signing_key=key, signing_timestamp=ts, faults=faults, nf_heartbeat=hb,
-            ))
-        return out
+        # The same vehicles as `uav-replan sitl` flies.
+        try:
+            return scenario_vehicles(
+                sc, cruise_speed_mps=args.cruise_speed, signing_key=key, signing_timestamp=ts,
+                nf_heartbeat=hb,
+            )
+        except ValueError as exc:
+            raise CliError(str(exc)) from None
     params = VehicleParams(cruise_speed_mps=args.cruise_speed or 10.0)
     n = 3 if args.count is None else args.count
     if not 1 <= n <= 255:

@@ -75,7 +75,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from planners.geo import Origin, geodetic_to_local
-from planners.model import Fault, FaultType, Level
+from planners.model import Fault, FaultType, Level, Scenario
 from sitl_mock import telemetry as tm
 from sitl_mock import vehicle as vm
 from sitl_mock.mission import MissionItem, MissionServer
@@ -142,6 +142,32 @@ class VehicleConfig:
             # Checked here, not when the fault fires inside a timer callback.
             if f.type is FaultType.AF and f.level is Level.HEALTHY:
                 raise ValueError(f"uav {self.uav_id}: an AF fault needs a level")
+
+
+def scenario_vehicles(
+    scenario: Scenario, *, cruise_speed_mps: float | None = None, **common: Any
+) -> list[VehicleConfig]:
+    """The vehicles `uav-replan sitl` flies for a scenario: from its launch
+    points (`start_m`, else `position_m`), at its `sitl` speed and altitude,
+    with its faults on their schedule. `common` holds the VehicleConfig
+    fields every vehicle shares (signing key, ...)."""
+    params = vm.VehicleParams(
+        cruise_speed_mps=cruise_speed_mps or scenario.sitl.cruise_speed_mps,
+        takeoff_alt_m=scenario.sitl.altitude_m,
+    )
+    starts = scenario.starts or {}
+    out = []
+    for u in scenario.uavs:
+        pos = starts.get(u.id, u.position)
+        if pos is None:
+            raise ValueError(f"{scenario.source}: uav {u.id} has no position; a vehicle needs one")
+        faults = tuple(f for f in scenario.faults if f.uav == u.id)
+        out.append(
+            VehicleConfig(
+                u.id, position=pos, origin=scenario.origin, params=params, faults=faults, **common
+            )
+        )
+    return out
 
 
 @dataclass(frozen=True)

@@ -62,26 +62,13 @@ def mock_main(
     """Child process: every vehicle of the scenario, until `stop_evt`."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
     from sitl_mock.adapter import Fleet, signing_timestamp_now
-    from sitl_mock.core import VehicleConfig
-    from sitl_mock.vehicle import VehicleParams
+    from sitl_mock.core import scenario_vehicles
 
-    sc = load_scenario(scenario_path)
-    params = VehicleParams(
-        cruise_speed_mps=sc.sitl.cruise_speed_mps, takeoff_alt_m=sc.sitl.altitude_m
+    configs = scenario_vehicles(
+        load_scenario(scenario_path),
+        signing_key=signing_key,
+        signing_timestamp=signing_timestamp_now(),
     )
-    starts = sc.starts or {}
-    configs = [
-        VehicleConfig(
-            uav_id=u.id,
-            position=starts.get(u.id, u.position or (0.0, 0.0)),
-            origin=sc.origin,
-            params=params,
-            faults=tuple(f for f in sc.faults if f.uav == u.id),
-            signing_key=signing_key,
-            signing_timestamp=signing_timestamp_now(),
-        )
-        for u in sc.uavs
-    ]
 
     async def serve() -> None:
         loop = asyncio.get_running_loop()

@@ -32,8 +32,7 @@ from gcs_bridge.replan.protocol import Action
 from planners.estimation import path_estimator
 from planners.model import Scenario
 from planners.pipeline import Estimator
-from sitl_mock.core import VehicleConfig, VehicleCore
-from sitl_mock.vehicle import VehicleParams
+from sitl_mock.core import VehicleCore, scenario_vehicles
 
 KEY = bytes(range(32))
 # (uav, "up" to the vehicle or "down" to the bridge, frame, now) -> drop it?
@@ -76,24 +75,14 @@ class VirtualFleet:
         self.bus = VirtualBus()
         self.delay = mavlink_delay_s
         self.drop = mavlink_loss
-        s = scenario.sitl
-        params = VehicleParams(cruise_speed_mps=s.cruise_speed_mps, takeoff_alt_m=s.altitude_m)
-        starts = scenario.starts or {}
         self.agents: dict[int, Agent] = {}
         self.vehicles: dict[int, VehicleCore] = {}
         self.events: dict[int, list[Event]] = {}
         self._codec: dict[int, Codec] = {}
         self._armed: dict[int, float] = {}
+        for vc in scenario_vehicles(scenario):
+            self.vehicles[vc.uav_id] = VehicleCore(vc)
         for u in scenario.uavs:
-            self.vehicles[u.id] = VehicleCore(
-                VehicleConfig(
-                    uav_id=u.id,
-                    position=starts.get(u.id, u.position or (0.0, 0.0)),
-                    origin=scenario.origin,
-                    params=params,
-                    faults=tuple(f for f in scenario.faults if f.uav == u.id),
-                )
-            )
             agent = Agent(u.id, scenario, self.config, estimate, 0.0)
             self.agents[u.id] = agent
             self.events[u.id] = []
