@@ -15,6 +15,7 @@ from gcs_bridge.events import (
     SubsystemChosen,
     SubsystemFormed,
 )
+from gcs_bridge.mesh.core import Transmission
 from gcs_bridge.replan.protocol import OwnState, allocate_inputs, digest_of
 from planners.model import FaultType, Scenario
 from planners.pipeline import replan
@@ -315,3 +316,33 @@ def test_members_of_a_dead_centre_divide_again_and_replan(token: bool) -> None:
     )
     ref = replan(without_u4)
     assert {i: finals(fleet)[i] for i in survivors} == dict(ref.final_task)
+
+
+def test_a_late_join_that_brings_no_new_task_is_counted() -> None:
+    """U3 divides late (a slow agent: long request window) and joins U1 after
+    U1's join window has closed; U1 is still waiting for U2's estimates (the
+    radio drops them for a while), so U3, whose task T2 the roster already
+    has, is added to the roster and allocated with the others."""
+    sc = _crossing_scenario()
+    sc = replace(sc, uavs=tuple(replace(u, task=2) if u.id == 3 else u for u in sc.uavs))
+    fault_at = 2.0
+    cfg_centre = build_fleet(sc).apps[1].config
+
+    def radio(tx: int, rx: int, t: Transmission, now: float) -> float | None:
+        env = t.envelope
+        late = env.kind == "estimates" and env.origin == 2 and rx == 1
+        return None if late and now < fault_at + cfg_centre.join_window_s + 0.6 else 0.0
+
+    fleet = build_fleet(sc, fault_at=fault_at, link=radio)
+    slow = fleet.apps[3]
+    slow.config = replace(slow.config, request_window_s=1.2, collect_max_s=1.5)
+    fleet.run(until=fault_at + 10.0)
+    assert_quiet(fleet)
+    centre = fleet.apps[1]
+    formed = [e for e in centre.events if isinstance(e, SubsystemFormed)]
+    assert formed[0].members == (1, 2)  # the roster went out without U3
+    inputs = centre.last_inputs
+    assert inputs is not None and inputs.member_ids == (1, 2, 3)  # and U3 was counted
+    assert {i: finals(fleet)[i] for i in (1, 2, 3)} == allocate_inputs(inputs, sc)[1]
+    for a in fleet.apps.values():
+        assert not any(isinstance(e, SessionClosed) and "timeout" in e.outcome for e in a.events)
