@@ -158,9 +158,14 @@ class Telemetry(Event):
 
 @dataclass(frozen=True, kw_only=True)
 class FaultDetected(Event):
+    """A new fault state; an AF UAV judged its task with `estimate` (length,
+    cost (9)) against its range, and asks for replanning when it falls short."""
+
     name = "fault_detected"
     fault: str
     level: int
+    task: int | None
+    estimate: tuple[float, float] | None
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -168,7 +173,6 @@ class RequestSent(Event):
     name = "request_sent"
     circle: tuple[int, ...]
     task: int | None
-    estimate: tuple[float, float] | None  # (length, cost) to its task that made it ask
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -434,8 +434,15 @@ class ReplanProtocol:
         if self.session is not None and self.session.phase is not Phase.COLLECT:
             return  # a new epoch after the running session ends (`_close` looks again)
         self._seen = fault
-        self._event(FaultDetected(at=now, fault=fault[0].value, level=int(fault[1])))
-        if not self._needs_replan():
+        needs = self._needs_replan()
+        asked = self._asked_with
+        estimate = (asked[1].length_m, asked[2]) if asked is not None else None
+        self._event(
+            FaultDetected(
+                at=now, fault=fault[0].value, level=int(fault[1]), task=st.task, estimate=estimate
+            )
+        )
+        if not needs:
             return
         self._request_no += 1
         self._my_request = Request(
@@ -450,15 +457,7 @@ class ReplanProtocol:
         self._extend_collection(s, now)
         s.request_copies_left = self.config.request_copies - 1
         s.next_retry = now + self.config.retry_s
-        asked = self._asked_with
-        self._event(
-            RequestSent(
-                at=now,
-                circle=self._my_request.circle,
-                task=st.task,
-                estimate=(asked[1].length_m, asked[2]) if asked is not None else None,
-            )
-        )
+        self._event(RequestSent(at=now, circle=self._my_request.circle, task=st.task))
         self._send.append(_out(self._my_request))
 
     # -- sessions ---------------------------------------------------------------------------

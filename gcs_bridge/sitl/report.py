@@ -61,7 +61,8 @@ def snapshot_dict(sc: Scenario, state: RunState) -> dict[str, Any]:
 
     Subsystem members come with the state and estimates they exchanged (the
     INPUTS of their allocation); every other UAV at its predicted position
-    when the first request went out, with its last assessed fault; the
+    when the first request went out, with its fault as the first division saw
+    it (assessed before the first subsystem was chosen); the
     requesting UAVs' circles as links.
     """
     members: dict[int, MemberState] = {}
@@ -75,8 +76,12 @@ def snapshot_dict(sc: Scenario, state: RunState) -> dict[str, Any]:
                 if length is not None and c is not None:
                     est.setdefault(uid, {})[t] = round(length, 6)
                     cost.setdefault(uid, {})[t] = round(c, 9)
-    for uid, (t, (length, c)) in state.asked_with.items():
-        if _asked_in_first_epoch(state, uid):
+    # What the first division saw: assessments and estimates made before it.
+    division = state.first.get("subsystem_chosen", math.inf)
+    for uid, r in state.uavs.items():
+        judged = [j for j in r.judged if j[0] <= division]
+        if judged:
+            _, t, (length, c) = judged[-1]
             est.setdefault(uid, {})[t] = round(float(length), 6)
             cost.setdefault(uid, {})[t] = round(float(c), 9)
     uavs, faults = [], []
@@ -95,13 +100,15 @@ def snapshot_dict(sc: Scenario, state: RunState) -> dict[str, Any]:
         else:
             pos = state.epoch_positions.get(u.id) or rec.predicted or u.position or (0.0, 0.0)
             task = rec.initial_task
-            if rec.fault is not None:
+            seen = [a for a in rec.assessed if a[0] <= division]
+            _, fault, level, rng = seen[-1] if seen else (0.0, None, "healthy", None)
+            if fault is not None:
                 faults.append(
                     {
                         "uav": u.id,
-                        "type": rec.fault,
-                        "level": rec.level,
-                        **({"range_m": rec.range_m or 0.0} if rec.fault == "AF" else {}),
+                        "type": fault,
+                        "level": level,
+                        **({"range_m": rng or 0.0} if fault == "AF" else {}),
                     }
                 )
         uavs.append({"id": u.id, "position_m": [float(pos[0]), float(pos[1])], "task": task})

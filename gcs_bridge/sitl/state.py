@@ -19,6 +19,7 @@ from gcs_bridge.events import (
     Event,
     ExitAcked,
     Exited,
+    FaultDetected,
     Idle,
     MissionAcked,
     MockReady,
@@ -40,6 +41,11 @@ class UavRecord:
     fault: str | None = None
     level: str = "healthy"
     range_m: float | None = None  # last assessed remaining range
+    # every assessment (wall, fault, level, range) and every estimate of its own
+    # task (wall, task, (length, cost)) that a fault made it judge: the
+    # snapshot takes those the first division saw
+    assessed: list[tuple[float, str | None, str, float | None]] = field(default_factory=list)
+    judged: list[tuple[float, int, tuple[float, float]]] = field(default_factory=list)
     detected_at: float | None = None
     reached: bool = False
     exited: bool = False
@@ -84,8 +90,6 @@ class RunState:
     # the evaluation positions of the snapshot for UAVs outside any subsystem
     epoch_positions: dict[int, tuple[float, float]] = field(default_factory=dict)
     circles: dict[int, list[int]] = field(default_factory=dict)  # centre -> its request's circle
-    # centre -> (its task, (length, cost)) of the estimate that made it ask
-    asked_with: dict[int, tuple[int, tuple[float, float]]] = field(default_factory=dict)
 
     def sim_time(self, wall: float) -> float:
         return 0.0 if self.start_wall is None else (wall - self.start_wall) * self.speedup
@@ -129,6 +133,10 @@ class RunState:
                 rec.fault, rec.level, rec.range_m = event.fault, event.level, event.range_m
                 if rec.fault is not None and rec.detected_at is None:
                     rec.detected_at = wall
+                rec.assessed.append((wall, event.fault, event.level, event.range_m))
+            case FaultDetected():
+                if event.task is not None and event.estimate is not None:
+                    rec.judged.append((wall, event.task, event.estimate))
             case TaskAssigned():
                 rec.task = event.task
             case Exited():
@@ -144,8 +152,6 @@ class RunState:
                 self.requested_at[(uid, n)] = wall
                 # the first epoch's circle: the snapshot is that epoch's
                 self.circles.setdefault(uid, list(event.circle))
-                if event.estimate is not None and event.task is not None:
-                    self.asked_with.setdefault(uid, (event.task, event.estimate))
             case ExitAcked():
                 rec.exit_acked = True
                 rec.acked.append((rec.sid, wall))

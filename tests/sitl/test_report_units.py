@@ -71,7 +71,7 @@ def test_latency_is_the_first_epochs_and_a_later_fault_is_timed_apart(tmp_path: 
     # Much later U5's battery fails: an epoch of its own, with a new mission.
     t5 = inj + 30.0
     me = MemberState(5, (1200.0, 1000.0), 3, None, Level.HEALTHY, None)
-    state.apply(5, RequestSent(at=t5, circle=(), task=3, estimate=None))
+    state.apply(5, RequestSent(at=t5, circle=(), task=3))
     inputs = Inputs((5, 1), (3,), (me,), {5: {3: (900.0, 900.0)}})
     state.apply(5, AllocationAgreed(at=t5 + 0.5, sid=(5, 1), assignment={5: 3}, inputs=inputs))
     state.apply(5, mission_acked(3, t5 + 1.25))
