@@ -212,7 +212,8 @@ class VehicleController:
         self._seen: tuple[object, bool] = (None, False)  # telemetry snapshot, link lost
         self._reported: tuple[FaultType | None, Level] = (None, Level.HEALTHY)
         self._next_report = -math.inf
-        self._dirty = False  # own state changed since it was last returned
+        self._dirty = False  # own state may have changed since it was last returned
+        self._told: OwnState | None = None  # what the protocol was last given
         self._events: list[Event] = []
 
     # -- inputs -----------------------------------------------------------------------
@@ -242,12 +243,16 @@ class VehicleController:
         if not self._dirty or self.own is None:
             return None
         self._dirty = False
-        self.own = replace(
+        own = replace(
             self.own,
             task=None if self.phase is Flight.EXITED else self.task,
             velocity=self._motion.velocity(),
         )
-        return self.own
+        self.own = own
+        if own == self._told:
+            return None  # a heartbeat or battery message that changed nothing
+        self._told = own
+        return own
 
     def allocate(self, action: Action, now: float) -> None:
         """An allocation this UAV took part in; acted on now or when the phase allows."""
