@@ -46,22 +46,20 @@ again on the living requests. Every wait is bounded; a session that times out
 falls back to the current missions. A fault during a session is handled by a
 new session afterwards (a new epoch), never mixed into the running one.
 
-A session's phases and the moves between them are one table (`NEXT_PHASES`,
-with each phase's deadline and resend rule in `_TIMING`); a move the table
-does not allow is a bug here and raises `ProtocolStateError`.
+A session's phases and the moves between them are one table
+(`gcs_bridge.replan.session`: `NEXT_PHASES`, with each phase's deadline and
+resend rule in `TIMING`); a move the table does not allow is a bug here and
+raises `ProtocolStateError`. What the members compute from INPUTS, and
+acknowledge, is `gcs_bridge.replan.agreement`.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import logging
 import math
 from collections import Counter
-from collections.abc import Mapping, Sequence
-from dataclasses import dataclass, field, replace
-from enum import Enum
-from typing import Final
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 
 from msgspec.structs import replace as struct_replace
 
@@ -79,6 +77,7 @@ from gcs_bridge.events import (
 from gcs_bridge.mesh.app import Outgoing
 from gcs_bridge.mesh.core import Delivery
 from gcs_bridge.mesh.liveliness import PeerEvent, PeerState
+from gcs_bridge.replan.agreement import allocate_inputs, digest_of
 from gcs_bridge.replan.messages import (
     Ack,
     Beacon,
@@ -94,16 +93,15 @@ from gcs_bridge.replan.messages import (
     WireError,
     decode,
     encode,
-    from_estimate,
     kind_of,
     to_estimate,
     wire_point,
 )
 from gcs_bridge.replan.neighbours import NeighbourTable
-from planners.allocation import AllocationResult
+from gcs_bridge.replan.session import NEXT_PHASES, TIMING, Phase, ProtocolStateError, Session
 from planners.division import Topology, divide
 from planners.model import FaultType, Level, PathEstimate, Point, Scenario, Task
-from planners.pipeline import Estimator, allocate, build_problem, path_cost_raw
+from planners.pipeline import Estimator, path_cost_raw
 
 log = logging.getLogger(__name__)
 
@@ -160,32 +158,6 @@ class ProtocolConfig:
         )
 
 
-class Phase(Enum):
-    COLLECT = "collect"  # gathering requests
-    GATHER = "gather"  # centre: waiting for joins
-    ESTIMATE = "estimate"  # centre: waiting for estimates
-    CONFIRM = "confirm"  # centre: waiting for acks
-    JOINED = "joined"  # member: waiting for the roster
-    ROSTERED = "rostered"  # member: waiting for inputs
-
-
-# The moves a session may make. A member whose centre died divides again,
-# so it may become a centre (GATHER) or join another (JOINED) from either
-# member phase. Closing a session is allowed from every phase.
-NEXT_PHASES: Final[Mapping[Phase, frozenset[Phase]]] = {
-    Phase.COLLECT: frozenset({Phase.GATHER, Phase.JOINED}),
-    Phase.GATHER: frozenset({Phase.ESTIMATE}),
-    Phase.ESTIMATE: frozenset({Phase.CONFIRM}),
-    Phase.CONFIRM: frozenset(),
-    Phase.JOINED: frozenset({Phase.ROSTERED, Phase.GATHER, Phase.JOINED}),
-    Phase.ROSTERED: frozenset({Phase.GATHER, Phase.JOINED}),
-}
-
-
-class ProtocolStateError(RuntimeError):
-    """A session move `NEXT_PHASES` does not allow: a bug in this agent, not the peer's."""
-
-
 @dataclass(frozen=True)
 class Action:
     """What the vehicle side must do after an allocation."""
@@ -205,27 +177,6 @@ class Output:
     events: tuple[Event, ...] = ()
 
 
-@dataclass
-class _Session:
-    opened_at: float
-    deadline: float
-    sid: Sid | None = None
-    phase: Phase = Phase.COLLECT
-    next_retry: float = math.inf
-    requests: dict[int, Request] = field(default_factory=dict)  # centre -> request
-    joins: dict[int, MemberState] = field(default_factory=dict)  # centre: uav -> state
-    early_joins: dict[int, MemberState] = field(default_factory=dict)  # heard in COLLECT
-    elsewhere: set[int] = field(default_factory=set)  # in another centre's roster
-    expected: frozenset[int] = frozenset()
-    roster: Roster | None = None
-    estimates: dict[int, dict[int, Estimate]] = field(default_factory=dict)
-    paths: dict[int, PathEstimate] = field(default_factory=dict)  # own estimates, by task
-    inputs: Inputs | None = None
-    acks: dict[int, str] = field(default_factory=dict)
-    digest: str | None = None
-    request_copies_left: int = 0
-
-
 def member_of(uav_id: int, own: OwnState) -> MemberState:
     """An agent's own state as it tells the others (and builds its `Uav` from)."""
     return MemberState(
@@ -236,11 +187,6 @@ def member_of(uav_id: int, own: OwnState) -> MemberState:
         level=own.level,
         range_m=own.range_m if math.isfinite(own.range_m) else None,
     )
-
-
-def digest_of(assignment: Mapping[int, int | None]) -> str:
-    data = json.dumps([[k, v] for k, v in sorted(assignment.items())], separators=(",", ":"))
-    return hashlib.sha256(data.encode()).hexdigest()[:16]
 
 
 def _out(message: Message, relay: bool = True) -> Outgoing:
@@ -267,7 +213,7 @@ class ReplanProtocol:
         )
         self.own: OwnState | None = None  # None until the first update: not yet in the swarm
         self.down: set[int] = set()
-        self.session: _Session | None = None
+        self.session: Session | None = None
         self.resolved: set[Sid] = set()  # request ids already handled
         self.pending: dict[int, Request] = {}  # requests heard while busy
         self.dropped: Counter[str] = Counter()  # invalid messages, by kind
@@ -462,19 +408,19 @@ class ReplanProtocol:
 
     # -- sessions ---------------------------------------------------------------------------
 
-    def _open_session(self, now: float) -> _Session:
+    def _open_session(self, now: float) -> Session:
         if self.session is None:
-            self.session = _Session(opened_at=now, deadline=now + self.config.request_window_s)
+            self.session = Session(opened_at=now, deadline=now + self.config.request_window_s)
             self.session.requests.update(self.pending)
             self.pending.clear()
         return self.session
 
-    def _enter(self, s: _Session, phase: Phase, now: float) -> None:
+    def _enter(self, s: Session, phase: Phase, now: float) -> None:
         """Move the session to `phase` (the table's rule), with that phase's timers."""
         if phase not in NEXT_PHASES[s.phase]:
             raise ProtocolStateError(f"U{self.uav_id}: session {s.phase.value} -> {phase.value}")
         s.phase = phase
-        window, resend = _TIMING[phase]
+        window, resend = TIMING[phase]
         if window is not None:
             s.deadline = now + getattr(self.config, window)
         s.next_retry = now + self.config.retry_s if resend else math.inf
@@ -510,14 +456,14 @@ class ReplanProtocol:
         elif not r.again and all(q.rid != r.rid for q in s.requests.values()):
             self.pending[r.rid[0]] = r  # a new fault while busy: the next epoch
 
-    def _extend_collection(self, s: _Session, now: float) -> None:
+    def _extend_collection(self, s: Session, now: float) -> None:
         """A new request (heard or our own) keeps the collection open a little."""
         cfg = self.config
         s.deadline = min(
             max(s.deadline, now + cfg.request_window_s), s.opened_at + cfg.collect_max_s
         )
 
-    def _retry(self, s: _Session, now: float) -> None:
+    def _retry(self, s: Session, now: float) -> None:
         s.next_retry = now + self.config.retry_s
         if s.phase is Phase.COLLECT:
             if s.request_copies_left > 0 and self._my_request is not None:
@@ -537,7 +483,7 @@ class ReplanProtocol:
         elif s.phase is Phase.CONFIRM and s.inputs is not None:
             self._send.append(_out(s.inputs))
 
-    def _deadline(self, s: _Session, now: float) -> None:
+    def _deadline(self, s: Session, now: float) -> None:
         if s.phase is Phase.COLLECT:
             self._divide(s, now)
         elif s.phase is Phase.GATHER:
@@ -555,7 +501,7 @@ class ReplanProtocol:
 
     # -- division ---------------------------------------------------------------------------
 
-    def _divide(self, s: _Session, now: float) -> None:
+    def _divide(self, s: Session, now: float) -> None:
         """Run the reference division on the requests heard; decide this agent's role."""
         reqs = {c: r for c, r in s.requests.items() if c not in self.down}
         if not reqs:
@@ -601,7 +547,7 @@ class ReplanProtocol:
             self._enter(s, Phase.JOINED, now)
             self._send.append(self._join_msg(s))
 
-    def _join_msg(self, s: _Session) -> Outgoing:
+    def _join_msg(self, s: Session) -> Outgoing:
         assert s.sid is not None
         return _out(Join(s.sid, self.member_state()))
 
@@ -641,11 +587,11 @@ class ReplanProtocol:
         # (and stops waiting) when it joined too late.
         self._send.append(_out(s.roster))
 
-    def _maybe_roster(self, s: _Session, now: float) -> None:
+    def _maybe_roster(self, s: Session, now: float) -> None:
         if s.expected <= set(s.joins):
             self._send_roster(s, now)
 
-    def _send_roster(self, s: _Session, now: float) -> None:
+    def _send_roster(self, s: Session, now: float) -> None:
         assert s.sid is not None
         members = tuple(sorted(s.joins))
         tasks = tuple(sorted({st.task for st in s.joins.values() if st.task is not None}))
@@ -658,7 +604,7 @@ class ReplanProtocol:
 
     # -- estimates and inputs -----------------------------------------------------------------
 
-    def _my_estimates(self, s: _Session, tasks: Sequence[int]) -> dict[int, Estimate]:
+    def _my_estimates(self, s: Session, tasks: Sequence[int]) -> dict[int, Estimate]:
         """Path length and cost to each task; the paths are kept for the vehicle side."""
         me = self.member_state().to_uav(self.scenario.params)
         if not me.can_fly:
@@ -674,7 +620,7 @@ class ReplanProtocol:
             out[t] = to_estimate(est, cost)
         return out
 
-    def _estimates_msg(self, s: _Session) -> Outgoing:
+    def _estimates_msg(self, s: Session) -> Outgoing:
         assert s.roster is not None
         if self.uav_id not in s.estimates:
             s.estimates[self.uav_id] = self._my_estimates(s, s.roster.tasks)
@@ -697,7 +643,7 @@ class ReplanProtocol:
         self._event(SubsystemFormed(at=now, centre=r.sid[0], members=r.members))
         self._send.append(self._estimates_msg(s))
 
-    def _led_elsewhere(self, s: _Session, uavs: set[int], now: float) -> None:
+    def _led_elsewhere(self, s: Session, uavs: set[int], now: float) -> None:
         """Another centre's roster or inputs: its centre and members will not
         join us (they divided on requests we did not all hear), so do not
         wait for them; a UAV that divided differently from us may be
@@ -726,12 +672,12 @@ class ReplanProtocol:
         elif s.phase is Phase.CONFIRM and s.inputs is not None:
             self._send.append(_out(s.inputs))  # it missed them
 
-    def _maybe_inputs(self, s: _Session, now: float) -> None:
+    def _maybe_inputs(self, s: Session, now: float) -> None:
         assert s.roster is not None
         if set(s.roster.members) - self.down <= set(s.estimates):
             self._send_inputs(s, now)
 
-    def _send_inputs(self, s: _Session, now: float) -> None:
+    def _send_inputs(self, s: Session, now: float) -> None:
         assert s.roster is not None and s.sid is not None
         members = [m for m in s.roster.members if m in s.estimates]
         s.inputs = Inputs(
@@ -772,7 +718,7 @@ class ReplanProtocol:
         s.acks[d.origin] = a.digest
         self._maybe_done(s, now)
 
-    def _maybe_done(self, s: _Session, now: float) -> None:
+    def _maybe_done(self, s: Session, now: float) -> None:
         assert s.inputs is not None
         members = set(s.inputs.member_ids)
         if members <= set(s.acks):
@@ -782,7 +728,7 @@ class ReplanProtocol:
 
     # -- the allocation ---------------------------------------------------------------------
 
-    def _apply_inputs(self, s: _Session, inputs: Inputs, now: float) -> str:
+    def _apply_inputs(self, s: Session, inputs: Inputs, now: float) -> str:
         """Compute the subsystem's allocation from INPUTS; act on our own part."""
         _, final = allocate_inputs(inputs, self.scenario)
         self._event(AllocationAgreed(at=now, sid=inputs.sid, assignment=final, inputs=inputs))
@@ -795,34 +741,3 @@ class ReplanProtocol:
         return digest_of(final)
 
 
-# Per phase entered by `_enter` (a session starts in COLLECT, whose deadline
-# follows the requests): the config field of its deadline (None: keep the
-# running one, as a member's timeout runs from its join) and whether
-# unanswered messages are resent every retry_s.
-_TIMING: Final[Mapping[Phase, tuple[str | None, bool]]] = {
-    Phase.GATHER: ("join_window_s", True),
-    Phase.ESTIMATE: ("estimate_window_s", True),
-    Phase.CONFIRM: ("ack_window_s", True),
-    Phase.JOINED: ("member_timeout_s", True),
-    Phase.ROSTERED: (None, True),
-}
-
-
-def allocate_inputs(
-    inputs: Inputs, scenario: Scenario
-) -> tuple[AllocationResult, dict[int, int | None]]:
-    """The same allocation the centralized reference computes, from INPUTS."""
-    members = [m.to_uav(scenario.params) for m in inputs.members]
-    tasks_by_id = {t.id: t for t in scenario.tasks}
-    tasks = [tasks_by_id[t] for t in inputs.tasks]
-    estimates: dict[tuple[int, int], PathEstimate] = {
-        (u, t): from_estimate(e) for u, row in inputs.est.items() for t, e in row.items()
-    }
-    for u in members:  # a task a flying member could not estimate is unreachable
-        if u.can_fly:
-            for t in tasks:
-                estimates.setdefault((u.id, t.id), PathEstimate(math.inf, (), math.inf))
-    _, _, mode, problem = build_problem(members, tasks, scenario, estimates)
-    result = allocate(problem, mode)
-    final: dict[int, int | None] = {u.id: result.assignment.get(u.id) for u in members}
-    return result, final

@@ -9,8 +9,8 @@ from typing import Any
 
 import yaml
 
+from gcs_bridge.replan.agreement import allocate_inputs
 from gcs_bridge.replan.messages import Inputs, MemberState, Sid
-from gcs_bridge.replan.protocol import allocate_inputs
 from gcs_bridge.sitl.state import RunState
 from planners.estimation import path_estimator
 from planners.model import FaultType, Scenario

@@ -17,7 +17,7 @@ import pytest
 from gcs_bridge.agent.config import BridgeConfig, mesh_section, scenario_radio
 from gcs_bridge.agent.controller import Flight
 from gcs_bridge.events import AllocationAgreed, Assessed, MissionAcked, RequestSent
-from gcs_bridge.replan.protocol import digest_of
+from gcs_bridge.replan.agreement import digest_of
 from planners.geo import geodetic_to_local
 from planners.model import Fault, FaultType, Level, Scenario, distance
 from planners.scenario import config_path, load_scenario, parse_scenario

@@ -16,7 +16,8 @@ from gcs_bridge.events import (
     SubsystemFormed,
 )
 from gcs_bridge.mesh.core import Transmission
-from gcs_bridge.replan.protocol import OwnState, allocate_inputs, digest_of
+from gcs_bridge.replan.agreement import allocate_inputs, digest_of
+from gcs_bridge.replan.protocol import OwnState
 from planners.model import FaultType, Scenario
 from planners.pipeline import replan
 from planners.scenario import config_path, load_scenario, parse_scenario

@@ -1,0 +1,79 @@
+"""A replanning session's phases and moves (one table), and what a session holds.
+
+A session is one agent's part in one epoch of replanning: it starts in
+COLLECT when a request is heard (or made) and ends when the agent has an
+allocation, gives up, or finds it is not involved. `NEXT_PHASES` lists the
+moves; `TIMING` each phase's deadline and resend rule. The protocol
+(`gcs_bridge.replan.protocol`) moves a session only through them.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from enum import Enum
+from typing import Final
+
+from gcs_bridge.replan.messages import Estimate, Inputs, MemberState, Request, Roster, Sid
+from planners.model import PathEstimate
+
+
+class Phase(Enum):
+    COLLECT = "collect"  # gathering requests
+    GATHER = "gather"  # centre: waiting for joins
+    ESTIMATE = "estimate"  # centre: waiting for estimates
+    CONFIRM = "confirm"  # centre: waiting for acks
+    JOINED = "joined"  # member: waiting for the roster
+    ROSTERED = "rostered"  # member: waiting for inputs
+
+
+# The moves a session may make. A member whose centre died divides again,
+# so it may become a centre (GATHER) or join another (JOINED) from either
+# member phase. Closing a session is allowed from every phase.
+NEXT_PHASES: Final[Mapping[Phase, frozenset[Phase]]] = {
+    Phase.COLLECT: frozenset({Phase.GATHER, Phase.JOINED}),
+    Phase.GATHER: frozenset({Phase.ESTIMATE}),
+    Phase.ESTIMATE: frozenset({Phase.CONFIRM}),
+    Phase.CONFIRM: frozenset(),
+    Phase.JOINED: frozenset({Phase.ROSTERED, Phase.GATHER, Phase.JOINED}),
+    Phase.ROSTERED: frozenset({Phase.GATHER, Phase.JOINED}),
+}
+
+
+class ProtocolStateError(RuntimeError):
+    """A session move `NEXT_PHASES` does not allow: a bug in this agent, not the peer's."""
+
+
+# Per phase entered through the table (a session starts in COLLECT, whose deadline
+# follows the requests): the config field of its deadline (None: keep the
+# running one, as a member's timeout runs from its join) and whether
+# unanswered messages are resent every retry_s.
+TIMING: Final[Mapping[Phase, tuple[str | None, bool]]] = {
+    Phase.GATHER: ("join_window_s", True),
+    Phase.ESTIMATE: ("estimate_window_s", True),
+    Phase.CONFIRM: ("ack_window_s", True),
+    Phase.JOINED: ("member_timeout_s", True),
+    Phase.ROSTERED: (None, True),
+}
+
+
+@dataclass
+class Session:
+    opened_at: float
+    deadline: float
+    sid: Sid | None = None
+    phase: Phase = Phase.COLLECT
+    next_retry: float = math.inf
+    requests: dict[int, Request] = field(default_factory=dict)  # centre -> request
+    joins: dict[int, MemberState] = field(default_factory=dict)  # centre: uav -> state
+    early_joins: dict[int, MemberState] = field(default_factory=dict)  # heard in COLLECT
+    elsewhere: set[int] = field(default_factory=set)  # in another centre's roster
+    expected: frozenset[int] = frozenset()
+    roster: Roster | None = None
+    estimates: dict[int, dict[int, Estimate]] = field(default_factory=dict)
+    paths: dict[int, PathEstimate] = field(default_factory=dict)  # own estimates, by task
+    inputs: Inputs | None = None
+    acks: dict[int, str] = field(default_factory=dict)
+    digest: str | None = None
+    request_copies_left: int = 0
