@@ -53,7 +53,7 @@ from gcs_bridge.events import (
 )
 from gcs_bridge.mavlink import commands as cmd
 from gcs_bridge.mavlink.codec import MavMessage, mavlink2
-from gcs_bridge.mavlink.faults import Assessment, FaultTable
+from gcs_bridge.mavlink.faults import Assessment, Cause, FaultTable
 from gcs_bridge.mavlink.files import waypoints_to_items
 from gcs_bridge.mavlink.link import VehicleSession
 from gcs_bridge.mavlink.mission import MissionItem, TransferOutcome
@@ -210,7 +210,7 @@ class VehicleController:
         self._motion = Motion()
         self._lead_m = config.cruise_speed_mps * (scenario.params.t_d_s + scenario.params.delta_s)
         self._seen: tuple[object, bool] = (None, False)  # telemetry snapshot, link lost
-        self._reported: tuple[FaultType | None, Level] = (None, Level.HEALTHY)
+        self._reported: tuple[FaultType | None, Level, Cause] = (None, Level.HEALTHY, Cause.NONE)
         self._next_report = -math.inf
         self._dirty = False  # own state may have changed since it was last returned
         self._told: OwnState | None = None  # what the protocol was last given
@@ -296,7 +296,9 @@ class VehicleController:
         assert self.own is not None
         # One rule for an unknown range: the documented healthy range.
         rng = a.range_m if math.isfinite(a.range_m) else self.scenario.params.healthy_range_m
-        self.own = replace(self.own, fault_type=a.fault_type, level=a.level, range_m=rng)
+        self.own = replace(
+            self.own, fault_type=a.fault_type, level=a.level, range_m=rng, cause=a.cause.value
+        )
         self._dirty = True
         if self.phase is Flight.WAIT_LINK:
             if self.task is None:
@@ -330,7 +332,7 @@ class VehicleController:
         self._event(Reached(at=now, task=self.task))
 
     def _watch_fault(self, a: Assessment, now: float) -> None:
-        key = (a.fault_type, a.level)
+        key = (a.fault_type, a.level, a.cause)
         if key != self._reported:
             self._reported = key
             self._event(

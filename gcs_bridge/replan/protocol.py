@@ -118,6 +118,11 @@ class OwnState:
     # How fast the evaluation position moves, in metres per second of the
     # agent's clock (not the vehicle's: a sped-up simulation moves faster).
     velocity: Point = (0.0, 0.0)
+    # What told of the fault ("battery", "system status", "link lost"): a new
+    # indication is new information. A vehicle's MAV_STATE may say CRITICAL
+    # a message before its battery says how little range is left, and the
+    # task must be judged again against that range.
+    cause: str = "none"
 
 
 @dataclass(frozen=True)
@@ -218,7 +223,7 @@ class ReplanProtocol:
         self.pending: dict[int, Request] = {}  # requests heard while busy
         self.dropped: Counter[str] = Counter()  # invalid messages, by kind
         self._request_no = 0
-        self._seen: tuple[FaultType, Level] | None = None  # the fault state already handled
+        self._seen: tuple[FaultType, Level, str] | None = None  # the fault state handled
         # own task -> (estimate, cost) that made this UAV ask, kept for the epoch
         self._asked_with: tuple[int, PathEstimate, float] | None = None
         self._next_beacon = math.inf
@@ -364,7 +369,8 @@ class ReplanProtocol:
         return False
 
     def _check_own(self, now: float) -> None:
-        """Request replanning once per fault state (type, level) that leaves the task undoable.
+        """Request replanning once per fault state (type, level, cause) that
+        leaves the task undoable.
 
         A task given by an allocation is trusted: the allocation checked it
         against the range at the evaluation position, and re-checking it from
@@ -374,7 +380,7 @@ class ReplanProtocol:
         if st.fault_type is None:
             self._seen = None
             return
-        fault = (st.fault_type, st.level)
+        fault = (st.fault_type, st.level, st.cause)
         if fault == self._seen:
             return
         if self.session is not None and self.session.phase is not Phase.COLLECT:

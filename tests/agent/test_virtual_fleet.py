@@ -152,3 +152,17 @@ def test_range_is_assessed_at_the_speed_the_vehicle_flies() -> None:
     faulty = [e for e in f.of(1, Assessed) if e.level == "serious"]  # type: ignore[attr-defined]
     assert faulty, "the fault was not seen"
     assert faulty[-1].range_m == pytest.approx(400.0, abs=5.0)  # type: ignore[attr-defined]
+
+
+def test_a_fault_is_judged_again_when_the_battery_tells_its_range() -> None:
+    """The vehicle's MAV_STATE turns CRITICAL a message before its battery
+    reports how much range is left: judged on the first message alone (the
+    old range), U1's task looks reachable; the battery's word (300 m for a
+    task 900 m away, the same AF level) must make U1 ask for replanning."""
+    sc = crash_case()
+    sc = replace(sc, faults=(Fault(1, FaultType.AF, Level.MODERATE, 300.0, 6.0),))
+    f = VirtualFleet(sc, config=fast(sc))
+    f.run(until=12.0)
+    assert [e.cause for e in f.of(1, Assessed)] == ["system status", "battery"]  # type: ignore[attr-defined]
+    assert f.of(1, RequestSent)
+    assert flown(f)[2] == 1  # U2 takes the urgent task over
