@@ -478,8 +478,11 @@ class ReplanProtocol:
             else:
                 s.next_retry = math.inf
         elif s.phase is Phase.GATHER:
+            # For the expected members that have not joined: they are in our
+            # circle, so one hop reaches them and nobody needs to relay it.
             if s.expected - set(s.joins) and self._my_request is not None:
-                self._send.append(_out(struct_replace(self._my_request, again=True)))
+                again = struct_replace(self._my_request, again=True)
+                self._send.append(_out(again, relay=False))
         elif s.phase is Phase.JOINED:
             self._send.append(self._join_msg(s))
         elif s.phase is Phase.ROSTERED:
