@@ -171,6 +171,11 @@ def _read_yaml(path: Path) -> Any:
         text = path.read_text(encoding="utf-8")
     except OSError as exc:
         raise ScenarioError(str(path), "", f"cannot read: {exc.strerror or exc}") from None
+    except UnicodeDecodeError as exc:
+        line = path.read_bytes()[: exc.start].count(b"\n") + 1
+        raise ScenarioError(
+            str(path), "", f"not UTF-8 text: byte 0x{exc.object[exc.start]:02x} on line {line}"
+        ) from None
     try:
         return yaml.safe_load(text)
     except yaml.YAMLError as exc:

@@ -84,7 +84,9 @@ class VehicleSession:
     ) -> None:
         self.target_system = target_system
         self.telemetry_model = TelemetryModel(target_system, origin)
-        self.watchdog = HeartbeatWatchdog(watchdog_config, start=now)
+        # Counted from the first heartbeat: a vehicle never heard has not lost
+        # its link (a bridge may start before its vehicle boots).
+        self.watchdog = HeartbeatWatchdog(watchdog_config)
         self.mission = MissionClient(
             target_system,
             target_component,
@@ -252,7 +254,8 @@ class MavlinkAdapter:
         return self.session.get_timer()
 
     def _wait(self, deadline: float | None, limit: float) -> None:
-        timeout = max(0.0, min(limit, (deadline if deadline is not None else limit) - self.clock()))
+        """Sleep until the socket is readable, `deadline` (absolute) or `limit` seconds."""
+        timeout = limit if deadline is None else max(0.0, min(limit, deadline - self.clock()))
         fd = self.fileno()
         if fd is not None:
             select.select([fd], [], [], min(timeout, 0.05))

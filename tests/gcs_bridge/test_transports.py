@@ -50,3 +50,28 @@ def test_udpout_to_the_vehicles_own_port() -> None:
     finally:
         stop(proc)
         adapter.close()
+
+
+def test_waiting_for_a_silent_vehicle_sleeps_instead_of_spinning(monkeypatch: object) -> None:
+    """wait_heartbeat with nobody there used to select() with a zero timeout
+    (it took an absolute time for a duration) and burnt a core for 10 s."""
+    import select
+
+    from gcs_bridge.mavlink import link
+
+    waits: list[float] = []
+    real = select.select
+
+    def spy(r: list[int], w: list[int], x: list[int], timeout: float) -> object:
+        waits.append(timeout)
+        return real(r, w, x, timeout)
+
+    monkeypatch.setattr(link.select, "select", spy)  # type: ignore[attr-defined]
+    adapter = MavlinkAdapter("udpin:127.0.0.1:0")
+    try:
+        with pytest.raises(link.LinkError, match="no vehicle heartbeat"):
+            adapter.wait_heartbeat(timeout_s=0.3)
+    finally:
+        adapter.close()
+    assert waits and all(t >= 0.04 for t in waits[:-1]), waits
+    assert len(waits) < 20  # about 0.3 s / 50 ms, not thousands of spins
