@@ -250,3 +250,12 @@ class BridgesReady(Event):
 class BridgeCrashed(Event):
     name = "bridge_crashed"
     error: str
+
+
+@dataclass(frozen=True, kw_only=True)
+class LogLine(Event):
+    """A child process's log record (warnings and errors of the agents)."""
+
+    name = "log"
+    level: int  # logging level
+    message: str

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 from typing import Any
 
-from planners.model import FaultType, Scenario, Uav
+from planners.model import FaultType, Scenario
 from planners.pipeline import ReplanResult
 
 
-def _state(u: Uav) -> str:
-    if u.fault_type is None:
-        return "healthy"
-    return f"{u.fault_type.value} {u.level.label}"
+def fault_label(fault: str | None, level: str) -> str:
+    """The `fault` column of every table: "healthy", or type and level ("AF minor")."""
+    return "healthy" if fault is None else f"{fault} {level}"
 
 
 def task_completion_rate(scenario: Scenario, result: ReplanResult) -> float:
@@ -29,7 +28,8 @@ def to_dict(scenario: Scenario, result: ReplanResult) -> dict[str, Any]:
             "initial_task": u.task,
             "final_task": result.final_task[u.id],
             "note": result.note(u.id),
-            "state": _state(u),
+            "fault": None if u.fault_type is None else u.fault_type.value,
+            "level": u.level.label,
             "range_m": None if u.fault_type is FaultType.NF else round(u.range_m, 3),
             "subsystem": centre_of.get(u.id),
         }
@@ -83,13 +83,14 @@ def format_table(data: dict[str, Any]) -> str:
     lines = [
         f"scenario {data['scenario']}",
         "",
-        f"{'UAV':>5}  {'state':<14} {'initial':>7} {'replanned':>9}  note",
+        f"{'UAV':>5}  {'fault':<12} {'initial':>7} {'replanned':>9}  note",
     ]
     for uid, u in sorted(data["uavs"].items(), key=lambda kv: int(kv[0])):
         if u["subsystem"] is None and u["initial_task"] is None:
             continue  # bystanders without tasks (paper 4.1) would only add noise
+        fault = fault_label(u["fault"], u["level"])
         lines.append(
-            f"{'U' + uid:>5}  {u['state']:<14} {task(u['initial_task']):>7} "
+            f"{'U' + uid:>5}  {fault:<12} {task(u['initial_task']):>7} "
             f"{task(u['final_task']):>9}  {u['note']}"
         )
     lines += ["", f"subsystems ({len(data['subsystems'])}):"]

@@ -161,8 +161,18 @@ def read_plan(text: str, source: str = "<plan>") -> MissionFile:
     return MissionFile(tuple(items), home_t)
 
 
-def write_plan(mission: MissionFile, *, firmware_type: int = 12, vehicle_type: int = 2) -> str:
-    """A ``.plan`` document; firmware 12 = PX4, 3 = ArduPilot; vehicle 2 = quadrotor."""
+def write_plan(
+    mission: MissionFile,
+    *,
+    firmware_type: int = 12,
+    vehicle_type: int = 2,
+    cruise_speed_mps: float | None = None,
+) -> str:
+    """A ``.plan`` document; firmware 12 = PX4, 3 = ArduPilot; vehicle 2 = quadrotor.
+
+    `cruise_speed_mps` is the speed the mission is flown at; QGroundControl
+    reads it as `hoverSpeed` for multirotors and `cruiseSpeed` for planes (its
+    time and distance estimates); without it, QGroundControl's defaults."""
     items = []
     for i, it in enumerate(mission.items):
         lat, lon = _xy_out(it)
@@ -185,8 +195,8 @@ def write_plan(mission: MissionFile, *, firmware_type: int = 12, vehicle_type: i
             "version": 2,
             "firmwareType": firmware_type,
             "vehicleType": vehicle_type,
-            "cruiseSpeed": 15,
-            "hoverSpeed": 5,
+            "cruiseSpeed": 15 if cruise_speed_mps is None else cruise_speed_mps,
+            "hoverSpeed": 5 if cruise_speed_mps is None else cruise_speed_mps,
             "plannedHomePosition": list(home),
             "items": items,
         },
@@ -290,10 +300,14 @@ def load(path: str | Path) -> MissionFile:
     return read_plan(text, str(p))
 
 
-def save(mission: MissionFile, path: str | Path) -> None:
-    """Write by extension: ``.plan`` is JSON, anything else (``.waypoints``, ``.txt``) WPL."""
+def save(mission: MissionFile, path: str | Path, *, cruise_speed_mps: float | None = None) -> None:
+    """Write by extension: ``.plan`` is JSON, anything else (``.waypoints``, ``.txt``) WPL
+    (which has no place for a speed)."""
     p = Path(path)
-    text = write_plan(mission) if p.suffix.lower() == ".plan" else write_wpl(mission)
+    if p.suffix.lower() == ".plan":
+        text = write_plan(mission, cruise_speed_mps=cruise_speed_mps)
+    else:
+        text = write_wpl(mission)
     p.write_text(text, encoding="utf-8")
 
 

@@ -15,6 +15,7 @@ from gcs_bridge.sitl.state import RunState
 from planners.estimation import path_estimator
 from planners.model import FaultType, Scenario
 from planners.pipeline import replan, scenario_estimator
+from planners.report import fault_label
 from planners.scenario import load_scenario
 
 log = logging.getLogger(__name__)
@@ -258,20 +259,32 @@ def build_report(
         "wall_s": round(wall_s, 2),
         "speedup": state.speedup,
         "errors": state.errors,
+        "warnings": state.warnings,
         "files": files,
     }
 
 
 def _write_missions(sc: Scenario, state: RunState, out: Path) -> dict[str, str]:
+    """Each new mission as flown: a QGroundControl .plan (with the speed flown)
+    and a QGC WPL 110 .waypoints beside it (MAVProxy's `wp load` reads that)."""
     from gcs_bridge.mavlink.files import MissionFile, save, waypoints_to_items
+    from planners.geo import local_to_geodetic
 
     files = {}
+    starts = sc.starts or {}
     for uid, rec in sorted(state.uavs.items()):
-        if rec.new_mission:
-            items = tuple(waypoints_to_items(rec.new_mission, sc.origin, sc.sitl.altitude_m))
-            path = out / f"mission_uav{uid}.plan"
-            save(MissionFile(items), path)
-            files[f"mission_uav{uid}"] = str(path)
+        if not rec.new_mission:
+            continue
+        items = tuple(waypoints_to_items(rec.new_mission, sc.origin, sc.sitl.altitude_m))
+        launch = starts.get(uid) or next(u.position for u in sc.uavs if u.id == uid)
+        home = None
+        if launch is not None:
+            lat, lon = local_to_geodetic(launch[0], launch[1], sc.origin)
+            home = (round(lat, 7), round(lon, 7), sc.origin[2])
+        for ext in ("plan", "waypoints"):
+            path = out / f"mission_uav{uid}.{ext}"
+            save(MissionFile(items, home), path, cruise_speed_mps=sc.sitl.cruise_speed_mps)
+            files[f"mission_uav{uid}" + ("" if ext == "plan" else "_wpl")] = str(path)
     return files
 
 
@@ -283,10 +296,10 @@ def format_summary(report: dict[str, Any]) -> str:
         f"closed loop {report['scenario']}: {report['outcome']} "
         f"({report['wall_s']} s wall at x{report['speedup']:g})",
         "",
-        f"{'UAV':>5}  {'fault':<12} {'initial':>7} {'replanned':>9}  {'outcome':<9} reached",
+        f"{'UAV':>5}  {'fault':<12} {'initial':>7} {'replanned':>9}  {'note':<9} reached",
     ]
     for uid, u in report["uavs"].items():
-        fault = "healthy" if not u["fault"] else f"{u['fault']} {u['level']}"
+        fault = fault_label(u["fault"], u["level"])
         reached = "yes" if u["reached"] else ("-" if u["final_task"] is None else "NO")
         lines.append(
             f"{'U' + uid:>5}  {fault:<12} {task(u['initial_task']):>7} "
@@ -319,8 +332,16 @@ def format_summary(report: dict[str, Any]) -> str:
             f"later epoch (a new fault): U{e['centre']} with {len(e['members'])} UAVs, "
             f"request to last change acknowledged {ms(e['request_to_last_ack_ms'])}"
         )
+    if report["warnings"]:
+        n = len(report["warnings"])
+        lines.append(f"{n} warning(s) from the agents (in report.json: warnings)")
     for name, path in report["files"].items():
         lines.append(f"  {name}: {path}")
     if report["errors"]:
         lines.append("errors: " + "; ".join(report["errors"]))
     return "\n".join(lines)
+
+
+def summary(report: dict[str, Any]) -> dict[str, Any]:
+    """The report without its timeline (`sitl --json`; report.json has it all)."""
+    return {k: v for k, v in report.items() if k != "timeline_ms"}

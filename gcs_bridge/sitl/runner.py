@@ -29,11 +29,12 @@ from typing import Any
 import yaml
 
 from gcs_bridge.agent.config import BridgeConfig, mesh_section, scenario_radio
-from gcs_bridge.events import BridgeCrashed, BridgesReady, Event, MockReady
+from gcs_bridge.events import BridgeCrashed, BridgesReady, Event, LogLine, MockReady
 from gcs_bridge.sitl.ports import free_tcp_port, free_udp_base
 from gcs_bridge.sitl.report import build_report
 from gcs_bridge.sitl.state import RunState, UavRecord
 from gcs_bridge.sitl.stopflag import stop_on_flag
+from planners.model import SitlSettings
 from planners.paths import Method
 from planners.scenario import load_scenario
 
@@ -50,6 +51,27 @@ SIM_SWARM_KEY = bytes(range(32))  # loopback SITL only; real swarms set their ow
 # --- child processes (spawned: Zenoh breaks after fork) ------------------------------
 
 
+class _ToRunner(logging.Handler):
+    """A child's log records go to the runner, which prints them on their own
+    lines above its progress line (a child writing to stderr would glue them
+    onto it)."""
+
+    def __init__(self, events: Any) -> None:
+        super().__init__()
+        self.events = events
+
+    def emit(self, record: logging.LogRecord) -> None:
+        with contextlib.suppress(Exception):  # never let logging take a child down
+            line = LogLine(at=record.created, level=record.levelno, message=record.getMessage())
+            self.events.put((0, line))
+
+
+def _child_logging(events: Any, level: int) -> None:
+    root = logging.getLogger()
+    root.handlers[:] = [_ToRunner(events)]
+    root.setLevel(level)
+
+
 def mock_main(
     scenario_path: str,
     base_port: int,
@@ -58,9 +80,11 @@ def mock_main(
     events: Any,
     stop_evt: Any,
     signing_key: bytes | None = None,
+    log_level: int = logging.WARNING,
 ) -> None:
     """Child process: every vehicle of the scenario, until `stop_evt`."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
+    _child_logging(events, log_level)
     from sitl_mock.adapter import Fleet, signing_timestamp_now
     from sitl_mock.core import scenario_vehicles
 
@@ -99,9 +123,11 @@ def bridge_main(
     events: Any,
     stop_evt: Any,
     signing_key: bytes | None = None,
+    log_level: int = logging.WARNING,
 ) -> None:
     """Child process: the bridge agents of `specs`, until `stop_evt`."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    _child_logging(events, log_level)
     from gcs_bridge.agent.host import AgentSpec, run_bridges
 
     sc = load_scenario(scenario_path)
@@ -167,14 +193,59 @@ class Inbox:
             q.cancel_join_thread()  # a muted child's queue may never drain
 
 
+class Progress:
+    """The status line on stderr, and messages printed above it.
+
+    On a terminal the status is one line rewritten in place every second and
+    a message clears it, prints on its own line and puts it back; in a log
+    (not a terminal) the status is a line every 5 s. Off, only messages show.
+    """
+
+    def __init__(self, on: bool) -> None:
+        self.on = on
+        self.tty = sys.stderr.isatty()
+        self.status = ""
+        self._last = 0.0
+
+    def update(self, text: str, now: float, force: bool = False) -> None:
+        self.status = text
+        if self.on and (force or now - self._last > (1.0 if self.tty else 5.0)):
+            self._last = now
+            print(("\r\033[K" if self.tty else "") + text, end="" if self.tty else "\n",
+                  file=sys.stderr, flush=True)
+
+    def message(self, text: str) -> None:
+        clear = "\r\033[K" if self.on and self.tty else ""
+        print(clear + text, file=sys.stderr, flush=True)
+        if self.on and self.tty and self.status:
+            print(self.status, end="", file=sys.stderr, flush=True)
+
+    def end(self) -> None:
+        if self.on and self.tty:
+            print(file=sys.stderr, flush=True)
+
+
 def taken_down(state: RunState, owner: Mapping[int, Any]) -> set[str]:
     """Names of the processes the run took down on purpose."""
     return {owner[u].name for u, r in state.uavs.items() if r.bridge_down and u in owner}
 
 
+def _effective_scenario(path: Path, sitl: SitlSettings, seed: int | None, out: Path) -> Path:
+    """The children read the scenario from a file: the one this run flies."""
+    eff = out / "scenario.yaml"
+    raw = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
+    raw["sitl"] = {k: getattr(sitl, k) for k in sitl.__dataclass_fields__}
+    if seed is not None:
+        raw["seed"] = seed
+    raw.pop("path_estimates_m", None)
+    raw.pop("path_costs", None)
+    eff.write_text(yaml.safe_dump(raw, sort_keys=False), encoding="utf-8")
+    return eff
+
+
 def closed_loop(
     path: Path,
-    sitl: Any,
+    sitl: SitlSettings,
     *,
     out: Path,
     tlog: bool = False,
@@ -184,55 +255,49 @@ def closed_loop(
     signing_key: bytes | None = None,
     mavlink_loss: float = 0.0,
     mavlink_jitter_s: float = 0.0,
+    seed: int | None = None,
     disrupt: Mapping[int, tuple[str, str]] | None = None,
 ) -> dict[str, Any]:
     """Run the closed loop once; returns the report (also written to `out`).
 
-    With `signing_key` every vehicle and every bridge signs its MAVLink 2
-    frames and refuses unsigned or wrongly signed commands and uploads.
-    With `mavlink_loss` / `mavlink_jitter_s` every vehicle link goes through
-    a relay that drops and delays datagrams in both directions.
-    `disrupt` maps a UAV to (signal, event): when its bridge reports the
-    event, its process gets SIGKILL ("KILL") or SIGSTOP ("STOP"); this needs
-    one bridge process per UAV (the default up to 8 UAVs).
+    The report is written however the run ends: completed, at the time
+    limit, interrupted (Ctrl-C or SIGTERM: KeyboardInterrupt), or with a
+    process that died; its `outcome` says which. With `signing_key` every
+    vehicle and every bridge signs its MAVLink 2 frames and refuses unsigned
+    or wrongly signed commands and uploads. With `mavlink_loss` /
+    `mavlink_jitter_s` every vehicle link goes through a relay that drops
+    and delays datagrams in both directions. `seed` replaces the scenario's
+    (path estimates, radio loss, relay). `disrupt` maps a UAV to (signal,
+    event): when its bridge reports the event, its process gets SIGKILL
+    ("KILL") or SIGSTOP ("STOP"); this needs one bridge process per UAV (the
+    default up to 8 UAVs).
     """
-
-    sc = load_scenario(path)
+    out.mkdir(parents=True, exist_ok=True)
+    eff = _effective_scenario(path, sitl, seed, out)
+    sc = load_scenario(eff)
     ids = [u.id for u in sc.uavs]
+    n_proc = processes or (len(ids) if len(ids) <= 8 else 4)
+    groups = [ids[k::n_proc] for k in range(n_proc) if ids[k::n_proc]]
+    if disrupt and any(len(g) > 1 for g in groups):
+        raise ValueError("disrupt needs one bridge process per UAV")
     base = free_udp_base(ids)
     lossy = mavlink_loss > 0 or mavlink_jitter_s > 0
     bridge_base = free_udp_base(ids, avoid=base) if lossy else base
     hub = f"tcp/127.0.0.1:{free_tcp_port()}"
-    n_proc = processes or (len(ids) if len(ids) <= 8 else 4)
-    groups = [ids[k::n_proc] for k in range(n_proc) if ids[k::n_proc]]
     radio = scenario_radio(sc, loss=sitl.radio_loss, delay_s=sitl.radio_delay_s)
-    out.mkdir(parents=True, exist_ok=True)
-    # The children read the scenario from a file: write the effective one.
-    eff = out / "scenario.yaml"
-    raw = yaml.safe_load(Path(path).read_text())
-    raw["sitl"] = {k: getattr(sitl, k) for k in sitl.__dataclass_fields__}
-    raw.pop("path_estimates_m", None)
-    raw.pop("path_costs", None)
-    eff.write_text(yaml.safe_dump(raw, sort_keys=False))
+    level = logging.getLogger().getEffectiveLevel()
 
     ctx = mp.get_context("spawn")
     inbox = Inbox(ctx)
     stop_evt = ctx.Value("b", 0, lock=False)
-    procs = [
-        ctx.Process(
-            target=mock_main,
-            name="mock",
-            args=(
-                str(eff),
-                base,
-                sitl.speedup,
-                str(out / "tlogs") if tlog else None,
-                inbox.queue_for("mock"),
-                stop_evt,
-                signing_key,
-            ),
-        )
-    ]
+    tlogs = str(out / "tlogs") if tlog else None
+    mock = ctx.Process(
+        target=mock_main,
+        name="mock",
+        args=(str(eff), base, sitl.speedup, tlogs, inbox.queue_for("mock"), stop_evt,
+              signing_key, level),
+    )
+    bridges = []
     owner: dict[int, Any] = {}  # UAV -> its bridge process
     for k, group in enumerate(groups):
         section = mesh_section(
@@ -248,26 +313,12 @@ def closed_loop(
         proc = ctx.Process(
             target=bridge_main,
             name=f"bridge{k}",
-            args=(
-                str(eff),
-                specs,
-                section,
-                estimator,
-                inbox.queue_for(f"bridge{k}"),
-                stop_evt,
-                signing_key,
-            ),
+            args=(str(eff), specs, section, estimator, inbox.queue_for(f"bridge{k}"),
+                  stop_evt, signing_key, level),
         )
-        procs.append(proc)
+        bridges.append(proc)
         owner.update(dict.fromkeys(group, proc))
-    if disrupt and any(len(g) > 1 for g in groups):
-        raise ValueError("disrupt needs one bridge process per UAV")
-    state = RunState(
-        {u.id: UavRecord(u.id, u.task, u.task) for u in sc.uavs}, [f.at_s for f in sc.faults]
-    )
-    wall0 = time.time()
-    outcome = "time_limit"
-    tty = sys.stderr.isatty()
+    procs = [mock, *bridges]
     relay_ready = ctx.Event()
     if lossy:
         from gcs_bridge.sitl.relay import relay_main
@@ -280,31 +331,42 @@ def closed_loop(
                 args=(pairs, mavlink_loss, mavlink_jitter_s, sc.seed, relay_ready, stop_evt),
             )
         )
+    state = RunState(
+        {u.id: UavRecord(u.id, u.task, u.task) for u in sc.uavs}, [f.at_s for f in sc.faults]
+    )
+    shown = Progress(progress)
+
+    def take(uid: int, event: Event) -> None:
+        state.apply(uid, event)
+        if isinstance(event, LogLine) and event.level >= level:
+            shown.message(f"uav-replan sitl: {logging.getLevelName(event.level).lower()}: "
+                          f"{event.message}")
+
+    wall0 = time.time()
+    outcome = "time_limit"
     try:
         if lossy:
             procs[-1].start()
             if not relay_ready.wait(30):
-                raise RuntimeError("the lossy MAVLink relay did not start")
+                raise _Ended("relay_did_not_start")
         # Bridges first: the vehicles' simulated time (and so the faults'
         # schedule) starts only when every agent is listening.
-        bridges = [p for p in procs if p.name.startswith("bridge")]
         for p in bridges:
             p.start()
         ready = 0
         while ready < len(bridges):
             got = inbox.get(timeout=0.5)
             if not got and (time.time() - wall0 > 120 or any(not p.is_alive() for p in bridges)):
-                raise RuntimeError("bridge processes did not start")
+                raise _Ended("bridges_did_not_start")
             for uid, event in got:
                 if isinstance(event, BridgesReady):
                     ready += 1
                 else:
-                    state.apply(uid, event)
-        procs[0].start()
-        last_print = 0.0
+                    take(uid, event)
+        mock.start()
         while True:
             for uid, event in inbox.get(timeout=0.2):
-                state.apply(uid, event)
+                take(uid, event)
                 todo = (disrupt or {}).get(uid)
                 if todo is not None and todo[1] == event.name and not state.uavs[uid].bridge_down:
                     inbox.muted.add(owner[uid].name)
@@ -314,45 +376,65 @@ def closed_loop(
                         {"uav": uid, "signal": todo[0], "after": event.name, "wall": time.time()}
                     )
             now = time.time()
-            if state.errors:
-                outcome = "bridge_crashed"
+            ended = _ending(state, sitl, procs, owner, now, wall0)
+            if ended is not None:
+                outcome = ended
                 break
-            if state.all_done(now):
-                outcome = "completed"
-                break
-            if state.start_wall is not None and state.sim_time(now) > sitl.time_limit_s:
-                break
-            if state.start_wall is None and now - wall0 > 60:
-                outcome = "mock_did_not_start"
-                break
-            if any(not p.is_alive() for p in procs if p.name not in taken_down(state, owner)):
-                outcome = "process_died"
-                break
-            if progress and now - last_print > (1.0 if tty else 5.0):
-                # one line rewritten on a terminal, a line every 5 s in a log
-                print(
-                    ("\r" if tty else "") + state.progress(now),
-                    end="" if tty else "\n",
-                    file=sys.stderr,
-                    flush=True,
-                )
-                last_print = now
+            shown.update(state.progress(now), now)
+    except _Ended as end:
+        outcome = end.outcome
+    except KeyboardInterrupt:
+        outcome = "interrupted"
+        shown.message("uav-replan sitl: interrupted; stopping everything, writing the report")
     finally:
         stop_evt.value = 1
         for uid, rec in state.uavs.items():
             if rec.bridge_down == "STOP" and owner[uid].pid:
                 os.kill(owner[uid].pid, signal.SIGCONT)  # let it see the stop and exit
         for p in procs:
-            p.join(timeout=10)
+            if p.pid is not None:
+                p.join(timeout=10)
         for p in procs:
             if p.is_alive():
                 p.kill()
                 p.join(timeout=5)
         for uid, event in inbox.get(timeout=0.0):  # what came while stopping
-            state.apply(uid, event)
+            take(uid, event)
         inbox.close()
-        if progress:
-            print(("\r" if tty else "") + state.progress(time.time()), file=sys.stderr, flush=True)
+        shown.update(state.progress(time.time()), time.time(), force=True)
+        shown.end()
     report = build_report(sc, state, outcome=outcome, out=out, wall_s=time.time() - wall0)
-    (out / "report.json").write_text(json.dumps(report, indent=2))
+    report_path = out / "report.json"
+    report["files"]["report"] = str(report_path)
+    report_path.write_text(json.dumps(report, indent=2))
     return report
+
+
+class _Ended(Exception):
+    """The run cannot go on; `outcome` says why."""
+
+    def __init__(self, outcome: str) -> None:
+        super().__init__(outcome)
+        self.outcome = outcome
+
+
+def _ending(
+    state: RunState,
+    sitl: SitlSettings,
+    procs: Sequence[Any],
+    owner: Mapping[int, Any],
+    now: float,
+    wall0: float,
+) -> str | None:
+    """The outcome if the run is over now, else None."""
+    if state.errors:
+        return "bridge_crashed"
+    if state.all_done(now):
+        return "completed"
+    if state.start_wall is not None and state.sim_time(now) > sitl.time_limit_s:
+        return "time_limit"
+    if state.start_wall is None and now - wall0 > 60:
+        return "mock_did_not_start"
+    if any(not p.is_alive() for p in procs if p.name not in taken_down(state, owner)):
+        return "process_died"
+    return None

@@ -7,7 +7,9 @@ timeline, from which the report is built.
 
 from __future__ import annotations
 
+import logging
 import math
+from collections import Counter
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -21,6 +23,7 @@ from gcs_bridge.events import (
     Exited,
     FaultDetected,
     Idle,
+    LogLine,
     MissionAcked,
     MockReady,
     Reached,
@@ -63,6 +66,19 @@ class UavRecord:
     bridge_down: str | None = None  # "KILL" / "STOP" when the test runner took it down
 
     @property
+    def condition(self) -> str:
+        """What the progress line counts it as: one of flying, reached,
+        exited (returning, landed or crashed), failed (also: its bridge taken
+        down by a test), waiting (not yet flying)."""
+        if self.exited or self.fault == "NF":
+            return "exited"
+        if self.reached:
+            return "reached"
+        if self.phase == "failed" or self.bridge_down is not None:
+            return "failed"
+        return "flying" if self.phase in ("fly", "upload_new", "restart") else "waiting"
+
+    @property
     def done(self) -> bool:
         return (
             self.reached
@@ -84,6 +100,7 @@ class RunState:
     first: dict[str, float] = field(default_factory=dict)  # event name -> first wall time
     last: dict[str, float] = field(default_factory=dict)
     errors: list[str] = field(default_factory=list)
+    warnings: list[str] = field(default_factory=list)  # the children's, as they logged them
     disruptions: list[dict[str, Any]] = field(default_factory=list)
     requested_at: dict[Sid, float] = field(default_factory=dict)  # sid -> wall
     # every UAV's predicted position when the first replan request went out:
@@ -109,6 +126,10 @@ class RunState:
                 return
             case BridgeCrashed():
                 self.errors.append(event.error)
+                return
+            case LogLine():
+                if event.level >= logging.WARNING:
+                    self.warnings.append(event.message)
                 return
         rec = self.uavs.get(uid)
         if rec is None:
@@ -176,13 +197,15 @@ class RunState:
         return all(r.done for r in self.uavs.values())
 
     def progress(self, wall: float) -> str:
-        recs = self.uavs.values()
-        flying = sum(1 for r in recs if r.phase in ("fly", "upload_new", "restart"))
-        faulty = sum(1 for r in recs if r.fault)
-        reached = sum(1 for r in recs if r.reached)
+        """One status line; every UAV is counted once (flying, reached, exited,
+        failed or waiting), the faulty ones besides."""
+        recs = list(self.uavs.values())
+        kinds = Counter(r.condition for r in recs)
         uploads = sum(1 for r in recs if r.new_mission_acked_at)
         return (
-            f"t={self.sim_time(wall):7.1f} s sim | flying {flying} | faulty {faulty} | "
-            f"replans {len(self.inputs)} | new missions {uploads} | reached {reached} | "
-            f"exited {sum(1 for r in recs if r.exited)} / {len(self.uavs)}"
+            f"t={self.sim_time(wall):7.1f} s sim | flying {kinds['flying']} | "
+            f"reached {kinds['reached']} | exited {kinds['exited']} | "
+            f"failed {kinds['failed']} | waiting {kinds['waiting']} / {len(recs)} | "
+            f"faulty {sum(1 for r in recs if r.fault)} | replans {len(self.inputs)} | "
+            f"new missions {uploads}"
         )
