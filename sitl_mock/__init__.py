@@ -11,5 +11,5 @@ Layers, innermost first (functional core, thin shell):
   time in, frames and the next timer out (commands, streams, signing, faults);
 - `sitl_mock.adapter`: `Fleet`, many vehicles on asyncio UDP sockets in one
   process (PX4 SITL port layout, speed-up, .tlog);
-- `sitl_mock.cli`: `uav-replan mock`; `sitl_mock.bench`: CPU of a fleet.
+- `sitl_mock.bench`: CPU of a fleet. (`uav-replan mock` is `gcs_bridge.cli.mock`.)
 """

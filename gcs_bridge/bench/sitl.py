@@ -99,4 +99,11 @@ def format_table(result: dict[str, Any]) -> str:
             f"{r['planner_alone_ms']:>8.1f} {ratio:>8}  {r['runs_equal_to_plan']}/{r['runs']}"
             + ("" if r["completed"] == r["runs"] else f"  ({r['completed']} completed)")
         )
+    lines += [
+        "",
+        "legend: detect / agreed / last ACK = wall ms from the fault's injection to the first",
+        "assessment, the first allocation agreed, the vehicle's last MISSION_ACK (or RTL",
+        'COMMAND_ACK) of a change; range = fastest-slowest run; planner = the pure pipeline on the',
+        "snapshot, ms; = plan = runs whose subsystems and assignment equal plan's.",
+    ]
     return "\n".join(lines)

@@ -195,6 +195,12 @@ def format_table(result: dict[str, Any]) -> str:
             + ("-" if ratio is None else f"{ratio:.2f}")
             + " (< 1: ours faster)"
         )
+    lines += [
+        "",
+        'legend: ok = transfers that completed and read back identical, of those tried; median /',
+        'min / max = seconds per upload with verification; drop = share of datagrams a relay',
+        'drops in each direction.',
+    ]
     return "\n".join(lines)
 
 

@@ -13,6 +13,8 @@ import json
 import sys
 import time
 
+from gcs_bridge.cli.common import count
+
 # The pure benches stand beside what they measure, in planners/bench/; the
 # ones that need sockets, processes or Zenoh in gcs_bridge/bench/.
 BENCHES = {
@@ -34,8 +36,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "whose dependencies are installed."
     )
     parser.add_argument("which", choices=[*BENCHES, "all"], help="benchmark to run")
-    parser.add_argument("--quick", action="store_true", help="small sizes (CI)")
-    parser.add_argument("--seed", type=int, default=1, help="instance generator seed")
+    parser.add_argument("--quick", action="store_true", help="small sizes, for CI")
+    parser.add_argument(
+        "--seed", type=count(0), default=1,
+        help="seed of the instance generator (default %(default)s)",
+    )
     parser.add_argument("--json", action="store_true", help="print JSON instead of tables")
 
 

@@ -3,6 +3,8 @@
 One agent per process is the deployment on a companion computer; many agents
 per process (repeat `--agent ID=CONN`) share one Zenoh session and one event
 loop through the same code. Status events are printed as JSON lines on stdout.
+SIGTERM stops it cleanly (exit 0: a service asked to stop), SIGINT too (exit
+130).
 """
 
 from __future__ import annotations
@@ -11,10 +13,19 @@ import argparse
 import asyncio
 import json
 import signal
-import sys
+import time
 
 from gcs_bridge.agent.config import BridgeConfig, mesh_section, scenario_radio
 from gcs_bridge.agent.host import AgentSpec, run_bridges
+from gcs_bridge.cli.common import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    count,
+    fail,
+    non_negative,
+    probability,
+)
 from gcs_bridge.events import Event, Telemetry
 from gcs_bridge.keys import read_key
 from gcs_bridge.mavlink.codec import parse_signing_key
@@ -35,21 +46,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         required=True,
         help="mission definition (tasks, obstacles, parameters, origin)",
     )
-    parser.add_argument("--uav-id", type=int, help="the vehicle's UAV id (= system id)")
+    parser.add_argument(
+        "--uav-id", type=count(1, 255), help="the vehicle's UAV id (= its MAVLink system id)"
+    )
     parser.add_argument("--mavlink", help="pymavlink connection string, e.g. udpin:127.0.0.1:14541")
     parser.add_argument(
         "--agent",
         action="append",
         default=[],
         metavar="ID=CONN",
-        help="more agents in this process (repeatable)",
+        help="an agent for UAV ID on connection CONN (repeatable: many agents, one process)",
     )
     parser.add_argument("--swarm", default="uavr", help="swarm name (default: %(default)s)")
     parser.add_argument(
         "--swarm-key",
         required=True,
         metavar="HEX|@FILE",
-        help="shared swarm key (at least 16 bytes)",
+        help="shared swarm key that authenticates every mesh message: hex digits or "
+        "@file, at least 16 bytes",
     )
     parser.add_argument(
         "--zenoh-listen",
@@ -67,26 +81,31 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--radio-range",
-        type=float,
+        type=non_negative,
         default=None,
-        help="emulate the radio with this range in metres (SITL); "
-        "default: the scenario's comm_radius_m; 0 turns emulation off",
+        metavar="M",
+        help="emulate the radio with this range in metres (SITL); 0 turns emulation off, "
+        "for a real radio (default: the scenario's comm_radius_m)",
     )
     parser.add_argument(
         "--radio-loss",
-        type=float,
+        type=probability,
         default=None,
-        help="emulated loss probability (default: the scenario's sitl.radio_loss)",
+        metavar="P",
+        help="share of emulated receptions lost, 0-0.99 (default: the scenario's "
+        "sitl.radio_loss, 0)",
     )
     parser.add_argument(
         "--radio-delay",
-        type=float,
+        type=non_negative,
         default=None,
         metavar="S",
-        help="emulated per-hop delay in seconds (default: the scenario's sitl.radio_delay_s)",
+        help="emulated per-hop delay in seconds (default: the scenario's sitl.radio_delay_s, "
+        "0.01)",
     )
     parser.add_argument(
-        "--signing-key", metavar="HEX|@FILE", help="MAVLink 2 signing key (32 bytes)"
+        "--signing-key", metavar="HEX|@FILE",
+        help="MAVLink 2 signing key: 64 hex digits or @file (default: no signing)",
     )
     parser.add_argument(
         "--estimator",
@@ -123,26 +142,36 @@ def run(args: argparse.Namespace) -> int:
         )
         config = BridgeConfig.from_scenario(scenario, section, estimator=args.estimator)
     except (ScenarioError, ValueError, OSError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return fail(args, exc)
 
     def printer(uid: int, event: Event) -> None:
         if not isinstance(event, Telemetry):
             line = {"t": round(event.at, 3), "uav": uid, **event.to_json()}
             print(json.dumps(line), flush=True)
 
+    got: list[int] = []
+
     async def main() -> None:
         stop = asyncio.Event()
+
+        def on_signal(sig: int) -> None:
+            got.append(sig)
+            stop.set()
+
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
-            loop.add_signal_handler(sig, stop.set)
+            loop.add_signal_handler(sig, on_signal, sig)
+        def ready() -> None:  # a launcher can start what comes next
+            agents = [s.uav_id for s in specs]
+            print(json.dumps({"t": round(time.time(), 3), "event": "ready", "agents": agents}),
+                  flush=True)
+
         await run_bridges(
-            scenario, specs, config, stop=stop, status=printer, signing_key=signing
+            scenario, specs, config, stop=stop, status=printer, signing_key=signing, ready=ready
         )
 
     try:
         asyncio.run(main())
     except (LinkError, MeshConfigError) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    return 0
+        return fail(args, exc, EXIT_FAILED)
+    return EXIT_INTERRUPTED if signal.SIGINT in got else EXIT_OK

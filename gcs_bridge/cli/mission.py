@@ -13,6 +13,7 @@ import sys
 import time
 from typing import Any
 
+from gcs_bridge.cli.common import count, fail, positive
 from gcs_bridge.mavlink.codec import (
     GCS_COMPONENT_ID,
     GCS_SYSTEM_ID,
@@ -41,47 +42,46 @@ def _common(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("file", metavar="FILE", help="QGroundControl .plan or QGC WPL 110 file")
     p.add_argument(
-        "--sysid",
-        type=int,
-        default=None,
+        "--sysid", type=count(1, 255), default=None,
         help="vehicle system id (default: the first autopilot heard)",
     )
-    p.add_argument("--compid", type=int, default=1, help="vehicle component id (default 1)")
     p.add_argument(
-        "--signing-key",
-        default=None,
-        metavar="HEX|@FILE",
-        help="MAVLink 2 signing key: 64 hex digits or @file (32 raw bytes or hex)",
-    )
-    p.add_argument("--gcs-sysid", type=int, default=GCS_SYSTEM_ID, help="our system id (255)")
-    p.add_argument(
-        "--gcs-compid", type=int, default=GCS_COMPONENT_ID, help="our component id (190)"
-    )
-    p.add_argument("--baud", type=int, default=57600, help="serial baud rate")
-    p.add_argument(
-        "--heartbeat-timeout",
-        type=float,
-        default=10.0,
-        help="seconds to wait for the vehicle's first heartbeat",
+        "--compid", type=count(0, 255), default=1, help="vehicle component id (default 1)"
     )
     p.add_argument(
-        "--timeout",
-        type=float,
-        default=1.5,
-        help="protocol step timeout in seconds (MAVLink default 1.5)",
+        "--signing-key", default=None, metavar="HEX|@FILE",
+        help="MAVLink 2 signing key: 64 hex digits or @file (default: no signing)",
     )
     p.add_argument(
-        "--item-timeout",
-        type=float,
-        default=0.25,
-        help="item step timeout in seconds (MAVLink default 0.25)",
+        "--gcs-sysid", type=count(1, 255), default=GCS_SYSTEM_ID,
+        help="our system id (default %(default)s)",
     )
-    p.add_argument("--retries", type=int, default=5, help="retries per step (default 5)")
     p.add_argument(
-        "--restarts",
-        type=int,
-        default=3,
-        help="whole-transfer restarts after a timeout or a vehicle cancel (default 3)",
+        "--gcs-compid", type=count(0, 255), default=GCS_COMPONENT_ID,
+        help="our component id (default %(default)s)",
+    )
+    p.add_argument(
+        "--baud", type=count(1), default=57600, help="serial baud rate (default %(default)s)"
+    )
+    p.add_argument(
+        "--heartbeat-timeout", type=positive, default=10.0, metavar="S",
+        help="seconds to wait for the vehicle's first heartbeat (default %(default)g)",
+    )
+    p.add_argument(
+        "--timeout", type=positive, default=1.5, metavar="S",
+        help="protocol step timeout in seconds (default %(default)g, the MAVLink default)",
+    )
+    p.add_argument(
+        "--item-timeout", type=positive, default=0.25, metavar="S",
+        help="item step timeout in seconds (default %(default)g, the MAVLink default)",
+    )
+    p.add_argument(
+        "--retries", type=count(0), default=5, metavar="N",
+        help="retries per step (default %(default)s)",
+    )
+    p.add_argument(
+        "--restarts", type=count(0), default=3, metavar="N",
+        help="whole-transfer restarts after a timeout or a vehicle cancel (default %(default)s)",
     )
 
 
@@ -96,10 +96,6 @@ def add_upload_arguments(p: argparse.ArgumentParser) -> None:
 
 def add_download_arguments(p: argparse.ArgumentParser) -> None:
     _common(p)
-
-
-def _error(msg: str) -> None:
-    print(f"uav-replan: error: {msg}", file=sys.stderr)
 
 
 class _Progress:
@@ -121,8 +117,7 @@ def _open(args: Any) -> tuple[MavlinkAdapter, MissionConfig] | int:
         key = parse_signing_key(args.signing_key) if args.signing_key else None
         cfg = MissionConfig(args.timeout, args.item_timeout, args.retries, args.restarts)
     except (OSError, ValueError) as exc:
-        _error(str(exc))
-        return 2
+        return fail(args, str(exc), 2)
     try:
         adapter = MavlinkAdapter(
             args.conn,
@@ -132,8 +127,7 @@ def _open(args: Any) -> tuple[MavlinkAdapter, MissionConfig] | int:
             baud=args.baud,
         )
     except LinkError as exc:
-        _error(str(exc))
-        return 2
+        return fail(args, str(exc), 2)
     return adapter, cfg
 
 
@@ -179,8 +173,7 @@ def run_upload(args: Any) -> int:
     try:
         mission = load(args.file)
     except MissionFileError as exc:
-        _error(str(exc))
-        return 2
+        return fail(args, str(exc), 2)
     opened = _open(args)
     if isinstance(opened, int):
         return opened
@@ -201,13 +194,11 @@ def run_upload(args: Any) -> int:
     try:
         out = _transfer(adapter, args, cfg, start)
     except LinkError as exc:
-        _error(str(exc))
-        return 1
+        return fail(args, str(exc), 1)
     finally:
         adapter.close()
     if out.error is not None:
-        _error(str(out.error))
-        return 1
+        return fail(args, str(out.error), 1)
     what = "uploaded and verified" if out.verified else "uploaded"
     print(f"{len(mission.items)} items {what} in {time.monotonic() - t0:.2f} s", file=sys.stderr)
     return 0
@@ -222,20 +213,17 @@ def run_download(args: Any) -> int:
     try:
         out = _transfer(adapter, args, cfg, lambda mc, now: mc.download(now))
     except LinkError as exc:
-        _error(str(exc))
-        return 1
+        return fail(args, str(exc), 1)
     finally:
         adapter.close()
     if out.error is not None or out.items is None:
-        _error(str(out.error))
-        return 1
+        return fail(args, str(out.error), 1)
     try:
         sysid = adapter.session.target_system if adapter.session is not None else args.sysid
         autopilot = adapter.autopilots.get(sysid)
         save(from_vehicle(out.items, autopilot), args.file)
     except OSError as exc:
-        _error(f"cannot write {args.file}: {exc}")
-        return 1
+        return fail(args, f"cannot write {args.file}: {exc}", 1)
     print(
         f"{len(out.items)} items downloaded to {args.file} in {time.monotonic() - t0:.2f} s",
         file=sys.stderr,

@@ -5,9 +5,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 from typing import Any
 
+from gcs_bridge.cli.common import fail, warn
+from planners.checks import geometry_issues
 from planners.estimation import path_estimator, refine
 from planners.model import Scenario
 from planners.paths import METHODS
@@ -65,13 +66,16 @@ def plan_paths(
 def run(args: argparse.Namespace) -> int:
     try:
         scenario = load_scenario(args.scenario)
+        for issue in geometry_issues(scenario):
+            if issue.key.endswith("start_m"):
+                continue  # launch points: only the closed loop flies from them
+            warn(f"{scenario.source}: {issue}: {issue.consequence}")
         estimator = path_estimator(scenario, args.estimator)
         if not args.own_estimates:
             estimator = scenario_estimator(scenario, fallback=estimator)
         result = replan(scenario, estimator, with_exact=not args.no_exact)
     except (ScenarioError, EstimateUnavailable) as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        return fail(args, exc)
     data: dict[str, Any] = to_dict(scenario, result)
     estimates: dict[str, dict[str, float | None]] = {}
     for (u, t), est in sorted(result.estimates.items()):

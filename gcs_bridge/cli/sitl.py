@@ -4,15 +4,30 @@ from __future__ import annotations
 
 import argparse
 import json
+import logging
 import signal
-import sys
 from dataclasses import replace
 from pathlib import Path
 
-from gcs_bridge.sitl.report import format_summary
+from gcs_bridge.cli.common import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    count,
+    fail,
+    non_negative,
+    number,
+    positive,
+    probability,
+)
+from gcs_bridge.mavlink.codec import parse_signing_key
+from gcs_bridge.sitl.report import format_summary, summary
 from gcs_bridge.sitl.runner import DEFAULT_SCENARIO, closed_loop
+from planners.checks import geometry_issues
 from planners.paths import METHODS
 from planners.scenario import ScenarioError, config_path, load_scenario
+
+log = logging.getLogger(__name__)
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -20,65 +35,62 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "Closed-loop SITL: start mock vehicles and one bridge agent per UAV as separate "
         "processes, fly the initial missions, apply the scenario's faults, let the fleet "
         "replan over Zenoh, upload the new missions over MAVLink and fly them to the end. "
-        "Without SCENARIO the paper's 4.2.2 case runs."
+        "Without SCENARIO the paper's 4.2.2 case runs. The report, the picture and the "
+        "missions are written to --out, also when the run is interrupted or hits its "
+        "time limit."
     )
     parser.add_argument(
         "scenario", nargs="?", help=f"scenario YAML (default: built-in {DEFAULT_SCENARIO})"
     )
     parser.add_argument(
-        "--speedup",
-        type=float,
-        help="simulated seconds per wall second (default: the scenario's sitl.speedup)",
+        "--speedup", type=positive, metavar="X",
+        help="simulated seconds per wall second (default: the scenario's sitl.speedup, 10)",
     )
     parser.add_argument(
-        "--time-limit",
-        type=float,
-        help="simulated seconds (default: the scenario's sitl.time_limit_s)",
+        "--time-limit", type=positive, metavar="S",
+        help="stop after this many simulated seconds (default: sitl.time_limit_s, 900)",
     )
     parser.add_argument(
-        "--out",
-        type=Path,
-        default=Path("out/sitl"),
-        help="output folder for report, picture and missions (default: %(default)s)",
+        "--seed", type=number(0, 2**31 - 1, integer=True), default=None,
+        help="seed of the path estimates, the emulated radio's loss and the MAVLink "
+        "relay (default: the scenario's seed, 0)",
     )
-    parser.add_argument("--report", type=Path, help="also write the JSON report here")
+    parser.add_argument(
+        "--out", type=Path, default=Path("out/sitl"), metavar="DIR",
+        help="folder for report.json, field.png, the missions and snapshot.yaml "
+        "(default: %(default)s)",
+    )
+    parser.add_argument(
+        "--report", type=Path, metavar="FILE", help="also write the JSON report here"
+    )
+    parser.add_argument("--json", action="store_true",
+                        help="print the report's summary as JSON on stdout (no table)")
     parser.add_argument("--tlog", action="store_true", help="write a .tlog per vehicle")
     parser.add_argument(
-        "--processes",
-        type=int,
-        default=None,
+        "--processes", type=count(1, 64), default=None, metavar="N",
         help="bridge processes (default: one per UAV up to 8, else 4)",
     )
     parser.add_argument(
-        "--estimator",
-        choices=METHODS,
-        default="rrtstar",
+        "--estimator", choices=METHODS, default="rrtstar",
         help="path estimator of the bridges, for the costs and the flown paths "
         "(default: %(default)s)",
     )
     parser.add_argument(
-        "--radio-loss",
-        type=float,
-        help="emulated radio loss (default: the scenario's sitl.radio_loss)",
-    )
-    parser.add_argument("--quiet", action="store_true", help="no live progress line")
-    parser.add_argument(
-        "--mavlink-loss",
-        type=float,
-        default=0.0,
-        help="drop this share of MAVLink datagrams each way (a relay)",
+        "--radio-loss", type=probability, metavar="P",
+        help="share of the emulated radio's receptions lost, 0-0.99 "
+        "(default: the scenario's sitl.radio_loss, 0)",
     )
     parser.add_argument(
-        "--mavlink-jitter",
-        type=float,
-        default=0.0,
-        metavar="S",
-        help="delay MAVLink datagrams by up to S seconds (reorders)",
+        "--mavlink-loss", type=probability, default=0.0, metavar="P",
+        help="share of MAVLink datagrams a relay drops each way, 0-0.99 (default 0)",
     )
     parser.add_argument(
-        "--signing-key",
-        metavar="HEX|@FILE",
-        help="MAVLink 2 signing on every vehicle and bridge (32 bytes)",
+        "--mavlink-jitter", type=non_negative, default=0.0, metavar="S",
+        help="delay MAVLink datagrams by up to S seconds, which reorders them (default 0)",
+    )
+    parser.add_argument(
+        "--signing-key", metavar="HEX|@FILE",
+        help="MAVLink 2 signing on every vehicle and bridge: 64 hex digits or @file",
     )
 
 
@@ -86,9 +98,15 @@ def run(args: argparse.Namespace) -> int:
     path = Path(args.scenario) if args.scenario else config_path(DEFAULT_SCENARIO)
     try:
         sc = load_scenario(path)
-    except ScenarioError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+        signing = parse_signing_key(args.signing_key) if args.signing_key else None
+    except (ScenarioError, ValueError, OSError) as exc:
+        return fail(args, exc)
+    flown = [i for i in geometry_issues(sc) if i.flown]
+    if flown:
+        for i in flown:
+            fail(args, f"{sc.source}: {i}: {i.consequence}")
+        return fail(args, f"{sc.source}: {len(flown)} point(s) the loop would fly; "
+                    f"'uav-replan check {sc.source}' lists every issue")
     sitl = sc.sitl
     if args.speedup is not None:
         sitl = replace(sitl, speedup=args.speedup)
@@ -96,23 +114,11 @@ def run(args: argparse.Namespace) -> int:
         sitl = replace(sitl, time_limit_s=args.time_limit)
     if args.radio_loss is not None:
         sitl = replace(sitl, radio_loss=args.radio_loss)
-    signing = None
-    if args.signing_key:
-        from gcs_bridge.mavlink.codec import parse_signing_key
-
-        try:
-            signing = parse_signing_key(args.signing_key)
-        except (ValueError, OSError) as exc:
-            print(f"error: --signing-key: {exc}", file=sys.stderr)
-            return 2
     if sc.path_estimates_m:
-        print(
-            "note: path_estimates_m is ignored in the closed loop; agents estimate live",
-            file=sys.stderr,
-        )
+        log.info("path_estimates_m is ignored in the closed loop; the agents estimate live")
 
     def on_term(_sig: int, _frame: object) -> None:
-        raise KeyboardInterrupt  # the same clean shutdown as Ctrl-C
+        raise KeyboardInterrupt  # the same clean stop as Ctrl-C, report included
 
     signal.signal(signal.SIGTERM, on_term)
     try:
@@ -127,15 +133,14 @@ def run(args: argparse.Namespace) -> int:
             signing_key=signing,
             mavlink_loss=args.mavlink_loss,
             mavlink_jitter_s=args.mavlink_jitter,
+            seed=args.seed,
         )
-    except KeyboardInterrupt:
-        print("\ninterrupted; everything stopped", file=sys.stderr)
-        return 130
     except RuntimeError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    print(format_summary(report))
+        return fail(args, exc, EXIT_FAILED)
     if args.report:
         args.report.parent.mkdir(parents=True, exist_ok=True)
         args.report.write_text(json.dumps(report, indent=2))
-    return 0 if report["ok"] else 1
+    print(json.dumps(summary(report), indent=2) if args.json else format_summary(report))
+    if report["outcome"] == "interrupted":
+        return EXIT_INTERRUPTED
+    return EXIT_OK if report["ok"] else EXIT_FAILED

@@ -147,6 +147,6 @@ def signing_timestamp_from_unix(unix_s: float) -> int:
     return max(0, int((unix_s - 1420070400) * 100_000))
 
 
-def parse_signing_key(text: str) -> bytes:
+def parse_signing_key(text: str, what: str = "--signing-key") -> bytes:
     """A signing key from 64 hex digits or ``@FILE`` (raw 32 bytes or hex text)."""
-    return read_key(text, "signing key", size=32)
+    return read_key(text, what, size=32)

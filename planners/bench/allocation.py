@@ -263,4 +263,11 @@ def format_table(result: dict[str, Any]) -> str:
                     f"{100 * s['optimal_share']:>7.1f}% {s['mean_rounds']:>7.2f} "
                     f"{s['max_rounds']:>5}"
                 )
+    lines += [
+        "",
+        "legend: mean / worst = objective over the exact optimum (1 = optimal); optimal =",
+        "share of instances where it is; rounds = mean auction rounds, max = the most in one",
+        "instance; conv = share converged within the round cap; t/exact = median time over",
+        "the exact solver's.",
+    ]
     return "\n".join(lines)

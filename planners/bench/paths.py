@@ -307,4 +307,11 @@ def format_table(result: dict[str, Any]) -> str:
         f"paper/exact: median {pt['paper_over_exact_median']:.3f}, "
         f"min {pt['paper_over_exact_min']:.3f}, max {pt['paper_over_exact_max']:.3f}"
     )
+    lines += [
+        "",
+        'legend: n = queries; bent = queries whose exact path is not the straight line; fail = no',
+        'path found; t = wall ms per estimate, cpu = CPU ms; L/L* = length over the exact shortest',
+        'length with the same margin (median, p95, max); <=1.05 = share within 5 %; bent med/p95 =',
+        'L/L* of the bent queries only.',
+    ]
     return "\n".join(lines)

@@ -95,4 +95,10 @@ def format_table(result: dict[str, Any]) -> str:
         f"fitted exponent (time ~ N^k): pipeline {result['exponent_pipeline']}, topology "
         f"{result['exponent_topology']}, division {result['exponent_division']}"
     )
+    lines += [
+        "",
+        'legend: faulty = UAVs with a fault; subsys = subsystems, max = members of the largest;',
+        'topology / division / pipeline = seconds for the neighbour grid, the division, and the',
+        'whole replan; ms/subsys = pipeline time per subsystem; k near 1 means linear growth.',
+    ]
     return "\n".join(lines)

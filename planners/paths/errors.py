@@ -14,16 +14,22 @@ class PathError(Exception):
     """Base of every path failure."""
 
 
+def at(p: Point) -> str:
+    """A point as messages show it: to the decimetre."""
+    return f"({p[0]:.1f}, {p[1]:.1f})"
+
+
 class StartInObstacle(PathError):
     def __init__(self, point: Point, obstacle_index: int) -> None:
-        super().__init__(f"start {point} lies inside obstacle #{obstacle_index}")
+        # numbered as in the scenario file
+        super().__init__(f"start {at(point)} lies inside obstacles[{obstacle_index}]")
         self.point = point
         self.obstacle_index = obstacle_index
 
 
 class GoalInObstacle(PathError):
     def __init__(self, point: Point, obstacle_index: int) -> None:
-        super().__init__(f"goal {point} lies inside obstacle #{obstacle_index}")
+        super().__init__(f"goal {at(point)} lies inside obstacles[{obstacle_index}]")
         self.point = point
         self.obstacle_index = obstacle_index
 

@@ -12,7 +12,7 @@ from typing import NamedTuple
 
 from planners.model import Obstacle, Point
 
-from .errors import GoalInObstacle, OutsideArea, StartInObstacle
+from .errors import GoalInObstacle, OutsideArea, StartInObstacle, at
 
 Area = tuple[float, float, float, float]  # xmin, ymin, xmax, ymax in metres
 
@@ -134,5 +134,5 @@ def check_area(start: Point, goal: Point, area: Area) -> None:
         raise ValueError(f"empty area {area}")
     for name, p in (("start", start), ("goal", goal)):
         if not (xmin <= p[0] <= xmax and ymin <= p[1] <= ymax):
-            raise OutsideArea(f"{name} {p} lies outside the area {area}")
+            raise OutsideArea(f"{name} {at(p)} lies outside the area {area}")
 

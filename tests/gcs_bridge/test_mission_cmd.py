@@ -31,7 +31,7 @@ def test_bad_inputs_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     good = tmp_path / "m.plan"
     save(MissionFile(tuple(waypoints_to_items([(0, 0)], ORIGIN, 10.0))), good)
     assert main(["upload", "udpin:127.0.0.1:0", str(good), "--signing-key", "abc"]) == 2
-    assert "signing key" in capsys.readouterr().err
+    assert "error: --signing-key: expected hexadecimal digits" in capsys.readouterr().err
 
 
 @pytest.mark.network

@@ -131,7 +131,8 @@ def test_cli_refuses_bad_scenario_with_exit_2(tmp_path: Path) -> None:
     bad.write_text(yaml.safe_dump(mutated(["faults", 0, "uav"], 42)))
     proc = run_cli("plan", str(bad))
     assert proc.returncode == 2
-    assert proc.stderr.strip() == f"error: {bad}: faults[0].uav: UAV 42 is not in uavs"
+    want = f"uav-replan plan: error: {bad}: faults[0].uav: UAV 42 is not in uavs"
+    assert proc.stderr.strip() == want
     assert "Traceback" not in proc.stderr
 
 
@@ -160,3 +161,13 @@ def test_cli_plan_json_shape() -> None:
     (alloc,) = data["allocations"]
     assert alloc["centre"] == 4 and alloc["objective"] == alloc["exact_objective"]
     assert alloc["rounds"] >= 1
+
+
+def test_cli_refuses_a_file_that_is_not_utf8(tmp_path: Path) -> None:
+    bad = tmp_path / "latin1.yaml"
+    bad.write_bytes("name: x\ncomm_radius_m: 600 # \u00e9t\u00e9\n".encode("latin-1"))
+    proc = run_cli("plan", str(bad))
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    assert proc.stderr.strip() == (
+        f"uav-replan plan: error: {bad}: not UTF-8 text: byte 0xe9 on line 2"
+    )

@@ -42,7 +42,7 @@ def test_bridge_flies_the_initial_mission_of_a_mock_vehicle() -> None:
             if not line:
                 break
             seen.append(json.loads(line)["event"])
-        assert seen[:3] == ["link_up", "mission_acked", "started"], seen
+        assert seen[:4] == ["ready", "link_up", "mission_acked", "started"], seen
     finally:
         for p in (bridge, mock):
             if p is not None and p.poll() is None:

@@ -205,7 +205,8 @@ def test_cli_json_line_then_clean_exit_on_signal(sig: int) -> None:
             got = asyncio.run(gcs.recv(1.2))
             assert any(m.get_type() == "HEARTBEAT" for m in got)
             proc.send_signal(sig)
-            assert proc.wait(10) == 0
+            # SIGTERM: a service asked to stop (0); SIGINT: interrupted (130)
+            assert proc.wait(10) == (0 if sig == signal.SIGTERM else 130)
         finally:
             if proc.poll() is None:
                 proc.kill()
@@ -221,6 +222,9 @@ def test_cli_json_line_then_clean_exit_on_signal(sig: int) -> None:
 def test_cli_refuses_bad_arguments(capsys: pytest.CaptureFixture[str]) -> None:
     from gcs_bridge.cli import main
 
-    assert main(["mock", "--count", "0"]) == 2
+    with pytest.raises(SystemExit) as usage:  # a bad number is a usage error
+        main(["mock", "--count", "0"])
+    assert usage.value.code == 2
+    assert "argument --count: must be >= 1, got 0" in capsys.readouterr().err
     assert main(["mock", "--signing-key", "abcd"]) == 2
-    assert "32 bytes" in capsys.readouterr().err
+    assert "--signing-key: must be 32 bytes" in capsys.readouterr().err

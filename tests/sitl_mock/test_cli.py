@@ -7,9 +7,10 @@ from pathlib import Path
 
 import pytest
 
+from gcs_bridge.cli.mock import add_arguments, build_configs
+from gcs_bridge.mavlink.codec import parse_signing_key
 from planners.model import FaultType
 from planners.scenario import load_scenario
-from sitl_mock.cli import CliError, add_arguments, build_configs, parse_key
 
 ROOT = Path(__file__).resolve().parents[2]
 PAPER = ROOT / "config" / "paper_4_2_1.yaml"
@@ -51,22 +52,22 @@ def test_scenario_cruise_speed_is_the_default() -> None:
 
 
 def test_scenario_and_count_together_is_an_error() -> None:
-    with pytest.raises(CliError):
+    with pytest.raises(ValueError, match="scenario or --count"):
         build_configs(args(str(PAPER), "--count", "2"))
 
 
 def test_signing_key_forms(tmp_path: Path) -> None:
     key = bytes(range(32))
-    assert parse_key(key.hex()) == key
+    assert parse_signing_key(key.hex()) == key
     raw = tmp_path / "k.bin"
     raw.write_bytes(key)
-    assert parse_key(f"@{raw}") == key
+    assert parse_signing_key(f"@{raw}") == key
     txt = tmp_path / "k.txt"
     txt.write_text(key.hex() + "\n")
-    assert parse_key(f"@{txt}") == key
-    with pytest.raises(CliError):
-        parse_key("zz")
-    with pytest.raises(CliError):
-        parse_key("ab" * 16)
+    assert parse_signing_key(f"@{txt}") == key
+    with pytest.raises(ValueError, match="--signing-key"):
+        parse_signing_key("zz")
+    with pytest.raises(ValueError, match="--signing-key: must be 32 bytes"):
+        parse_signing_key("ab" * 16)
     cfgs = build_configs(args("--count", "1", "--signing-key", key.hex()))
     assert cfgs[0].signing_key == key and cfgs[0].signing_timestamp > 0

@@ -1,0 +1,156 @@
+"""Every `uav-replan` command follows the same conventions (gcs_bridge.cli.common).
+
+Table-driven over the commands: --help says the exit codes and takes -v/-q,
+a mistyped option gets the command's own usage and the closest option, a bad
+number one line that names the option; --version at the top level; SIGINT
+ends every command that waits with 130.
+"""
+
+from __future__ import annotations
+
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from gcs_bridge.cli import COMMANDS, main
+from gcs_bridge.sitl.ports import free_udp_base
+from planners.scenario import config_path
+
+ROOT = Path(__file__).resolve().parents[2]
+SCENARIO = str(config_path("paper_4_2_2.yaml"))
+# a command line each command accepts up to its options, a misspelling of one
+# of its options, and an option with a number out of range
+CASES = {
+    "sitl": ([SCENARIO], "--speedpu", ["--speedup", "-2"]),
+    "plan": ([SCENARIO], "--jsn", None),
+    "check": ([SCENARIO], "--verbse", None),
+    "mock": ([], "--spacnig", ["--count", "0"]),
+    "bridge": (
+        ["--scenario", SCENARIO, "--swarm-key", "00" * 32],
+        "--radio-rnage",
+        ["--radio-loss", "1.5"],
+    ),
+    "upload": (["udpin:127.0.0.1:1", "f.plan"], "--verfiy", ["--timeout", "0"]),
+    "download": (["udpin:127.0.0.1:1", "f.plan"], "--retires", ["--retries", "-1"]),
+    "bench": (["scale"], "--quik", ["--seed", "x"]),
+}
+
+
+def test_every_command_is_in_the_table() -> None:
+    assert set(CASES) == set(COMMANDS)
+
+
+def run(argv: list[str], capsys: pytest.CaptureFixture[str]) -> tuple[int, str, str]:
+    try:
+        code = main(argv)
+    except SystemExit as exc:  # argparse's own exits (help, usage errors)
+        code = int(exc.code or 0)
+    out, err = capsys.readouterr()
+    return code, out, err
+
+
+@pytest.mark.parametrize("command", sorted(CASES))
+def test_help_names_the_exit_codes_and_the_common_options(
+    command: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    code, out, err = run([command, "--help"], capsys)
+    assert code == 0 and err == ""
+    assert "exit codes: 0 done, 1 failed, 2 bad input or usage, 130 interrupted" in out
+    for option in ("-v, --verbose", "-q, --quiet", "--log-file FILE"):
+        assert option in out
+
+
+@pytest.mark.parametrize("command", sorted(CASES))
+def test_a_mistyped_option_gets_the_commands_usage_and_a_suggestion(
+    command: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args, wrong, _ = CASES[command]
+    code, out, err = run([command, *args, wrong], capsys)
+    assert code == 2 and out == ""
+    assert err.startswith(f"usage: uav-replan {command} ")
+    assert f"uav-replan {command}: error: unrecognized arguments: {wrong} (did you mean --" in err
+
+
+@pytest.mark.parametrize("command", sorted(c for c, case in CASES.items() if case[2]))
+def test_a_bad_number_is_one_line_naming_the_option(
+    command: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    args, _, bad = CASES[command]
+    assert bad is not None
+    code, out, err = run([command, *args, *bad], capsys)
+    assert code == 2 and out == "" and "Traceback" not in err
+    last = err.strip().splitlines()[-1]
+    assert last.startswith(f"uav-replan {command}: error: argument {bad[0]}: must be")
+
+
+def test_version_and_no_command(capsys: pytest.CaptureFixture[str]) -> None:
+    for flag in ("--version", "-V"):
+        code, out, _ = run([flag], capsys)
+        assert code == 0 and out.startswith("uav-replan ")
+    code, out, err = run([], capsys)
+    assert code == 2 and out == ""
+    assert "uav-replan: error: a command is required" in err
+
+
+def test_verbosity_works_after_the_command_too(capsys: pytest.CaptureFixture[str]) -> None:
+    import logging
+
+    assert run(["check", SCENARIO, "-vv"], capsys)[0] == 0
+    assert logging.getLogger().level == logging.DEBUG
+    assert run(["-q", "check", SCENARIO], capsys)[0] == 0
+    assert logging.getLogger().level == logging.ERROR
+
+
+def test_log_file(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    log = tmp_path / "run.log"
+    bad = tmp_path / "near.yaml"
+    bad.write_text(Path(SCENARIO).read_text().replace("[400, 400], priority: general",
+                                                       "[400, 480], priority: general"))
+    want = f"uav-replan plan: warning: {bad}: tasks[0].position_m: (400.0, 480.0) within the 20 m"
+    code, _, err = run(["plan", str(bad)], capsys)
+    assert code == 0 and want in err  # a warning about the input, named as in the file
+    code, _, err = run(["plan", str(bad), "-q"], capsys)
+    assert code == 0 and "warning" not in err
+    code, _, err = run(["plan", str(bad), "--log-file", str(log)], capsys)
+    assert code == 0 and "warning" not in err and want in log.read_text()
+
+
+# -- SIGINT: the long-running commands stop cleanly with 130 ------------------------
+
+
+def cli(*args: str) -> subprocess.Popen[str]:
+    return subprocess.Popen(
+        [sys.executable, "-m", "gcs_bridge.cli", *args], cwd=ROOT,
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )
+
+
+@pytest.mark.network
+@pytest.mark.timeout(120)
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["mock", "--count", "1", "--base-port", str(free_udp_base([1]))],
+        ["bridge", "--scenario", SCENARIO, "--agent", "1=udpin:127.0.0.1:0",
+         "--swarm-key", "00" * 32],
+        ["download", "udpin:127.0.0.1:0", "never.plan", "--heartbeat-timeout", "60"],
+    ],
+    ids=["mock", "bridge", "download"],
+)
+def test_sigint_exits_130(argv: list[str]) -> None:
+    p = cli(*argv)
+    try:
+        time.sleep(4.0)  # started and waiting (for its vehicle, or for the end)
+        assert p.poll() is None, p.stderr.read() if p.stderr else ""
+        p.send_signal(signal.SIGINT)
+        _, err = p.communicate(timeout=60)
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(10)
+    assert p.returncode == 130, err
+    assert "Traceback" not in err
