@@ -225,10 +225,11 @@ def build_report(
         files["picture"] = str(draw_field(sc, state, snap, out / "field.png"))
     except ImportError as exc:
         log.warning("no picture: %s", exc)
+    # every UAV an allocation gave another task flies it
     changed_ok = all(
-        r.new_mission_acked_at is not None
+        r.new_mission_acked_at is not None and r.task == r.assigned
         for r in state.uavs.values()
-        if not r.exited and r.fault != "NF" and r.task != r.initial_task
+        if not r.exited and r.fault != "NF" and r.assigned != r.initial_task
     )
     online_reached = all(
         u["reached"] for u in uavs.values() if u["final_task"] is not None and not u["bridge_down"]

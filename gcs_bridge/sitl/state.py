@@ -39,7 +39,8 @@ from gcs_bridge.replan.messages import Inputs, Sid
 class UavRecord:
     uav_id: int
     initial_task: int | None
-    task: int | None = None
+    task: int | None = None  # the task of the last mission the vehicle accepted
+    assigned: int | None = field(init=False)  # the task the latest allocation gave it
     phase: str = "wait_link"
     fault: str | None = None
     level: str = "healthy"
@@ -64,6 +65,9 @@ class UavRecord:
     acked: list[tuple[Sid | None, float]] = field(default_factory=list)
 
     bridge_down: str | None = None  # "KILL" / "STOP" when the test runner took it down
+
+    def __post_init__(self) -> None:
+        self.assigned = self.initial_task
 
     @property
     def condition(self) -> str:
@@ -159,10 +163,10 @@ class RunState:
                 if event.task is not None and event.estimate is not None:
                     rec.judged.append((wall, event.task, event.estimate))
             case TaskAssigned():
-                rec.task = event.task
+                rec.assigned = event.task
             case Exited():
                 rec.exited = True
-                rec.task = None
+                rec.task = rec.assigned = None
             case Reached():
                 rec.reached = True
             case Idle():
@@ -179,6 +183,9 @@ class RunState:
             case MissionAcked(initial=True):
                 rec.task = event.task
             case MissionAcked():
+                # The task flown is that of the last mission the vehicle accepted: an
+                # allocation may come before the first one is up, or its upload fail.
+                rec.task = event.task
                 rec.new_mission = list(event.waypoints)
                 rec.new_mission_acked_at = event.accepted_at
                 rec.acked.append((rec.sid, event.accepted_at))

@@ -20,6 +20,7 @@ from gcs_bridge.events import (
     MockReady,
     RequestSent,
     TaskAssigned,
+    UploadFailed,
 )
 from gcs_bridge.replan.messages import Inputs, MemberState
 from gcs_bridge.sitl.report import build_report
@@ -84,3 +85,19 @@ def test_latency_is_the_first_epochs_and_a_later_fault_is_timed_apart(tmp_path: 
     ref = report["reference"]
     assert ref["later_epochs"] == 1
     assert ref["match"] and ref["subsystems_equal"] == ref["subsystems_total"] > 0
+
+
+def test_the_task_flown_is_the_last_accepted_missions() -> None:
+    """An allocation can come while the first mission is still going up (a
+    slow, lossy link): the task flown is the last mission the vehicle
+    accepted, not the first one's, and a failed upload keeps the old one."""
+    state = RunState({1: UavRecord(1, 1, 1), 2: UavRecord(2, 2, 2)}, [20.0])
+    for uid, new in ((1, 3), (2, 4)):
+        state.apply(uid, TaskAssigned(at=1.0, task=new, changed=True))
+        initial = MissionAcked(at=2.0, initial=True, task=uid, verified=False, accepted_at=2.0,
+                               items=3, waypoints=())
+        state.apply(uid, initial)
+    state.apply(1, mission_acked(3, 6.0))
+    state.apply(2, UploadFailed(at=6.0, initial=False, error="timeout"))
+    assert (state.uavs[1].task, state.uavs[1].assigned) == (3, 3)
+    assert (state.uavs[2].task, state.uavs[2].assigned) == (2, 4)  # flies its old mission
