@@ -172,6 +172,11 @@ def refine_path(
         )
 
     start_ok = feasible(p0)
+    if start_ok and len(p0) == 2:
+        # A feasible straight leg cannot be beaten: every path is at least as
+        # long, and costs the goal's threat term too (cost counts the threats
+        # at each waypoint after the start). No swarm needed.
+        return PathEstimate(polyline_length(p0), tuple(p0))
     cost0 = path_cost(p0, obstacles, c1=c1, c2=c2)
 
     # The turn-feasible seed: arcs in pieces under the turn limit, 1 m outside

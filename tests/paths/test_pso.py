@@ -91,6 +91,20 @@ def test_returns_the_start_when_nothing_is_better() -> None:
     assert out.waypoints == start
 
 
+def test_a_clear_straight_leg_comes_back_without_a_swarm() -> None:
+    """Even beside a threat: any other path is longer and still pays the
+    goal's threat term, so the straight leg is optimal; the generator is
+    left untouched (no particles were drawn)."""
+    obstacles = [Obstacle((1000.0, 420.0), 100.0, threat=True)]
+    start = ((100.0, 300.0), (2000.0, 300.0))
+    rng = np.random.default_rng(3)
+    before = rng.bit_generator.state
+    out = refine_path(start, obstacles, AREA, range_m=5000.0, c1=C1, c2=C2, rng=rng)
+    assert out.waypoints == start and rng.bit_generator.state == before
+    detour = (start[0], (1000.0, 200.0), start[1])
+    assert path_cost(start, obstacles, c1=C1, c2=C2) < path_cost(detour, obstacles, c1=C1, c2=C2)
+
+
 def test_sharp_start_is_made_turn_feasible() -> None:
     # A path with a 90° corner around a circle, turn limit 30°.
     obstacles = [Obstacle((1000.0, 1000.0), 150.0, threat=True)]
