@@ -69,10 +69,17 @@ max_rounds: 2000
 # needs at least 1776 m, and 3000 m exceeds every estimate in Tables 7 and 10.
 healthy_range_m: 3000.0
 
-# The exact optimum (branch and bound) is computed for subsystems up to this
-# size; beyond it the result says why it is missing.
-exact_max_uavs: 12
-exact_max_tasks: 8
+# What flies (SPEC 6.4). "optimal": the exact optimum of the objective, which
+# every member of a subsystem computes from the same inputs (a MILP solved by
+# HiGHS, certified). "paper": the paper's auctions (6.1 many-to-one, 6.2
+# one-to-one) as published, which reproduce its Tables 8 and 11. Both are
+# computed and reported by `uav-replan plan`; this chooses the one flown.
+allocator: optimal
+# Work limit of one exact solve, in branch-and-bound nodes (never a clock, so
+# every machine stops at the same point). Subsystems of up to 30 UAVs need
+# one node; when the limit is hit, the auction improved by local search
+# flies if it is better than the solver's best, and the report says so.
+exact_max_nodes: 100000
 
 # Predicted time of the topology (SPEC section 3): t + t_d + delta, with t_d the
 # expected replanning duration and delta a margin.

@@ -3,13 +3,14 @@
 An `AllocationProblem` holds everything the allocation needs (online UAVs,
 kept tasks, completion chances, normalised costs C_ij, original tasks); it is
 a plain value, so every agent that holds the same problem computes the same
-result. Three allocators work on it:
+result. The paper's allocators work on it:
 
 - `benefit_auction`: the many-to-one auction with dynamic benefit adjustment
   (6.1); with `adjust=False` it is the traditional auction baseline;
 - `consensus_auction`: the one-to-one auction with consensus coordination and
-  repair (6.2);
-- `exact_optimum`: branch and bound over the same objective and constraints.
+  repair (6.2).
+
+The exact optimum of the same objective and constraints is `planners.exact`.
 
 Feasible assignment (both modes): every UAV of the problem gets exactly one of
 its reachable kept tasks and every kept task gets at least one UAV. The
@@ -19,7 +20,6 @@ covering assignment exists.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from enum import Enum
@@ -29,10 +29,6 @@ from planners.model import Params, Priority
 
 class AllocationError(RuntimeError):
     """The problem has no feasible assignment (a caller bug: select_tasks prevents it)."""
-
-
-class ExactTooLarge(AllocationError):
-    """The subsystem exceeds the documented size for the exact optimum."""
 
 
 class Mode(Enum):
@@ -311,72 +307,3 @@ def consensus_auction(problem: AllocationProblem) -> AllocationResult:
     return AllocationResult(
         final, objective(problem, final), rounds, not repaired, "consensus_auction"
     )
-
-
-# --- exact optimum -------------------------------------------------------------
-
-
-def exact_optimum(problem: AllocationProblem) -> AllocationResult:
-    """Branch and bound over every feasible assignment of the same objective.
-
-    Bound: the objective is the sum of per-UAV terms plus a submodular
-    reliability term, so the marginal gain of a UAV can only shrink as others
-    join; the remaining UAVs' best marginal gains at the current state bound
-    what they can still add. A task no remaining UAV reaches prunes at once.
-    """
-    pr = problem.params
-    if len(problem.uavs) > pr.exact_max_uavs or len(problem.tasks) > pr.exact_max_tasks:
-        raise ExactTooLarge(
-            f"exact optimum limited to {pr.exact_max_uavs} UAVs x {pr.exact_max_tasks} tasks "
-            f"(got {len(problem.uavs)} x {len(problem.tasks)}); "
-            "raise exact_max_uavs / exact_max_tasks to allow more"
-        )
-    order = sorted(problem.uavs, key=lambda i: (len(problem.feasible[i]), i))
-    n = len(order)
-    # reachable_after[k]: tasks some UAV in order[k:] can still take
-    reachable_after: list[set[int]] = [set() for _ in range(n + 1)]
-    for k in range(n - 1, -1, -1):
-        reachable_after[k] = reachable_after[k + 1] | set(problem.feasible[order[k]])
-    residual = {j: 1.0 for j in problem.tasks}
-    count = {j: 0 for j in problem.tasks}
-    current: dict[int, int] = {}
-    best_value = -math.inf
-    best: dict[int, int] = {}
-
-    def gain(i: int, j: int) -> float:
-        return (
-            pr.w1 * problem.value[j] * problem.p[i] * residual[j]
-            - pr.w2 * problem.cost[(i, j)]
-            + problem.bonus(i, j)
-        )
-
-    def search(k: int, value: float) -> None:
-        nonlocal best_value, best
-        if k == n:
-            if all(count[j] > 0 for j in problem.tasks) and value > best_value + 1e-12:
-                best_value, best = value, dict(current)
-            return
-        uncovered = [j for j in problem.tasks if count[j] == 0]
-        if len(uncovered) > n - k or not reachable_after[k].issuperset(uncovered):
-            return
-        bound = value + sum(max(gain(i, j) for j in problem.feasible[i]) for i in order[k:])
-        if bound <= best_value + 1e-12:
-            return
-        i = order[k]
-        for g, j in sorted(
-            ((gain(i, j), j) for j in problem.feasible[i]),
-            key=lambda t: (-t[0], problem.task_rank(t[1])),
-        ):
-            old = residual[j]
-            residual[j] = old * (1.0 - problem.p[i])
-            count[j] += 1
-            current[i] = j
-            search(k + 1, value + g)
-            del current[i]
-            count[j] -= 1
-            residual[j] = old
-
-    search(0, 0.0)
-    if not best and problem.uavs:
-        raise AllocationError("no assignment covers every kept task")
-    return AllocationResult(best, objective(problem, best), 0, True, "exact")

@@ -52,7 +52,7 @@ import logging
 import math
 from collections import deque
 from collections.abc import Iterable, Mapping, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from enum import Enum
 
 import numpy as np
@@ -517,13 +517,8 @@ def random_square_problem(
     is a constant minus w2·Σ C_ij and the instance is a pure min-cost
     assignment (the classic CBBA-vs-Hungarian setting). Otherwise fault
     levels, priorities, values and original tasks (retention bonus) are
-    random too. `params` limits of the exact optimum are raised to n.
+    random too.
     """
-    pr = replace(
-        params,
-        exact_max_uavs=max(params.exact_max_uavs, n),
-        exact_max_tasks=max(params.exact_max_tasks, n),
-    )
     ids = tuple(range(1, n + 1))
     upos = rng.uniform(0.0, field_m, (n, 2))
     tpos = rng.uniform(0.0, field_m, (n, 2))
@@ -531,19 +526,22 @@ def random_square_problem(
     length = length * rng.uniform(1.0, 1.3, (n, n))
     lmax = length.max(axis=1)
     cost = {
-        (ids[a], ids[b]): float(pr.c1 * length[a, b] / lmax[a]) for a in range(n) for b in range(n)
+        (ids[a], ids[b]): float(params.c1 * length[a, b] / lmax[a])
+        for a in range(n)
+        for b in range(n)
     }
     if uniform:
         levels = dict.fromkeys(ids, 0)
         prio = dict.fromkeys(ids, Priority.URGENT)
-        value = dict.fromkeys(ids, float(pr.value[Priority.URGENT]))
+        value = dict.fromkeys(ids, float(params.value[Priority.URGENT]))
         original: dict[int, int | None] = dict.fromkeys(ids)
     else:
         levels = {i: int(rng.integers(0, 4)) for i in ids}
         prio = {j: Priority(int(rng.integers(1, 4))) for j in ids}
-        value = {j: float(pr.value[prio[j]]) for j in ids}
+        value = {j: float(params.value[prio[j]]) for j in ids}
         original = {i: int(rng.integers(1, n + 1)) for i in ids}
-    p = {i: 1.0 - math.exp(-pr.lambda_sigma * pr.reliability[Level(levels[i])]) for i in ids}
+    rel = params.reliability
+    p = {i: 1.0 - math.exp(-params.lambda_sigma * rel[Level(levels[i])]) for i in ids}
     return AllocationProblem(
         uavs=ids,
         tasks=ids,
@@ -553,5 +551,5 @@ def random_square_problem(
         priority=prio,
         cost=cost,
         original=original,
-        params=pr,
+        params=params,
     )

@@ -7,6 +7,8 @@ line times a random detour factor (as obstacle-aware estimates are).
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from planners.allocation import AllocationProblem, Mode
@@ -137,3 +139,28 @@ def random_fleet(
         area_m=(side, side),
         seed=int(rng.integers(2**31)),
     )
+
+
+def scenario_mapping(sc: Scenario) -> dict[str, Any]:
+    """The scenario as its YAML file would hold it (`load_scenario` reads it back)."""
+    out: dict[str, Any] = {"name": sc.name, "comm_radius_m": sc.comm_radius_m, "seed": sc.seed}
+    if sc.area_m is not None:
+        out["area_m"] = list(sc.area_m)
+    out["uavs"] = [
+        {"id": u.id, "position_m": list(u.position or ()), "task": u.task} for u in sc.uavs
+    ]
+    out["tasks"] = [
+        {"id": t.id, "position_m": list(t.position), "priority": t.priority.label, "value": t.value}
+        for t in sc.tasks
+    ]
+    out["faults"] = [
+        {
+            "uav": f.uav,
+            "type": f.type.value,
+            "level": f.level.label,
+            **({} if f.range_m is None else {"range_m": f.range_m}),
+            "at_s": f.at_s,
+        }
+        for f in sc.faults
+    ]
+    return out

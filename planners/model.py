@@ -130,6 +130,8 @@ class PathEstimate:
 class Params:
     """Every tunable of SPEC sections 2 and 6; defaults live in config/defaults.yaml."""
 
+    ALLOCATORS = ("optimal", "paper")
+
     w1: float
     w2: float
     c1: float
@@ -144,8 +146,8 @@ class Params:
     epsilon: float
     healthy_range_m: float
     max_rounds: int
-    exact_max_uavs: int
-    exact_max_tasks: int
+    allocator: str  # "optimal" (SPEC 6.4, the default) or "paper" (the auctions of 6.1/6.2)
+    exact_max_nodes: int  # branch-and-bound nodes per exact solve (a work limit, not a clock)
     t_d_s: float
     delta_s: float
 

@@ -16,14 +16,13 @@ from dataclasses import dataclass, replace
 from planners.allocation import (
     AllocationProblem,
     AllocationResult,
-    ExactTooLarge,
     Mode,
     benefit_auction,
     consensus_auction,
-    exact_optimum,
     select_tasks,
 )
 from planners.division import Subsystem, Topology, build_topology, divide
+from planners.exact import Certificate, ExactOptions, solve_exact
 from planners.model import (
     Fault,
     FaultType,
@@ -124,6 +123,23 @@ def path_cost_raw(est: PathEstimate, scenario: Scenario) -> float:
 
 
 @dataclass(frozen=True)
+class Allocation:
+    """What one subsystem's allocation computed: the paper's auction, the
+    exact optimum with its certificate (when computed), and which one flies."""
+
+    allocator: str  # Params.allocator: "optimal" or "paper"
+    paper: AllocationResult
+    optimal: AllocationResult | None
+    certificate: Certificate | None
+
+    @property
+    def flown(self) -> AllocationResult:
+        if self.allocator == "optimal" and self.optimal is not None:
+            return self.optimal
+        return self.paper
+
+
+@dataclass(frozen=True)
 class SubsystemPlan:
     subsystem: Subsystem
     tasks: tuple[int, ...]  # the members' original tasks
@@ -131,9 +147,12 @@ class SubsystemPlan:
     kept: tuple[int, ...]
     mode: Mode
     problem: AllocationProblem
-    result: AllocationResult
-    exact: AllocationResult | None
-    exact_note: str | None
+    allocation: Allocation
+
+    @property
+    def result(self) -> AllocationResult:
+        """The allocation flown."""
+        return self.allocation.flown
 
 
 @dataclass(frozen=True)
@@ -145,9 +164,8 @@ class ReplanResult:
     final_task: Mapping[int, int | None]
     estimates: Mapping[tuple[int, int], PathEstimate]  # every pair that was estimated
 
-    def note(self, uav_id: int) -> str:
-        u = next(u for u in self.uavs if u.id == uav_id)
-        final = self.final_task[uav_id]
+    def note(self, u: Uav) -> str:
+        final = self.final_task[u.id]
         if final is None:
             return "exits" if u.task is not None or u.faulty else "idle"
         return "keeps" if final == u.task else "new task"
@@ -196,15 +214,35 @@ def build_problem(
     return online, kept, mode, problem
 
 
-def allocate(problem: AllocationProblem, mode: Mode) -> AllocationResult:
+def paper_allocator(problem: AllocationProblem, mode: Mode) -> AllocationResult:
     """The paper's allocator for the mode: 6.1 for many-to-one, 6.2 for one-to-one."""
     return benefit_auction(problem) if mode is Mode.MANY_TO_ONE else consensus_auction(problem)
 
 
+def allocate(problem: AllocationProblem, mode: Mode, *, both: bool = False) -> Allocation:
+    """The subsystem's allocation under `params.allocator` (SPEC 6.4).
+
+    The auction always runs (it is the exact solver's fallback and costs
+    little); the exact optimum runs when it flies or when `both` asks for
+    the comparison.
+    """
+    pr = problem.params
+    paper = paper_allocator(problem, mode)
+    optimal = certificate = None
+    if pr.allocator == "optimal" or both:
+        optimal, certificate = solve_exact(
+            problem, ExactOptions(max_nodes=pr.exact_max_nodes), fallback=paper
+        )
+    return Allocation(pr.allocator, paper, optimal, certificate)
+
+
 def replan(
-    scenario: Scenario, estimator: Estimator | None = None, *, with_exact: bool = True
+    scenario: Scenario, estimator: Estimator | None = None, *, both: bool = True
 ) -> ReplanResult:
-    """The reference pipeline on the scenario's snapshot (all faults applied)."""
+    """The reference pipeline on the scenario's snapshot (all faults applied).
+
+    `both`: compute the allocator that does not fly too, for the report.
+    """
     uavs = apply_faults(scenario.uavs, scenario.faults, scenario.params)
     by_id = {u.id: u for u in uavs}
     tasks = {t.id: t for t in scenario.tasks}
@@ -234,26 +272,12 @@ def replan(
                 for t in sub_tasks:
                     est(u, t)
         online, kept, mode, problem = build_problem(members, sub_tasks, scenario, estimates)
-        result = allocate(problem, mode)
-        exact, note = None, None
-        if with_exact:
-            try:
-                exact = exact_optimum(problem)
-            except ExactTooLarge as exc:
-                note = str(exc)
+        allocation = allocate(problem, mode, both=both)
         for u in members:
-            final[u.id] = result.assignment.get(u.id)
+            final[u.id] = allocation.flown.assignment.get(u.id)
         plans.append(
             SubsystemPlan(
-                sub,
-                tuple(t.id for t in sub_tasks),
-                online,
-                kept,
-                mode,
-                problem,
-                result,
-                exact,
-                note,
+                sub, tuple(t.id for t in sub_tasks), online, kept, mode, problem, allocation
             )
         )
     return ReplanResult(uavs, topo, tuple(centres), tuple(plans), final, estimates)

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 from typing import Any
 
+from planners.allocation import AllocationResult
 from planners.model import FaultType, Scenario
-from planners.pipeline import ReplanResult
+from planners.pipeline import ReplanResult, SubsystemPlan
 
 
 def fault_label(fault: str | None, level: str) -> str:
@@ -21,13 +22,51 @@ def task_completion_rate(scenario: Scenario, result: ReplanResult) -> float:
     return len(after & {t.id for t in scenario.tasks}) / len(scenario.tasks)
 
 
+def _result(res: AllocationResult, bound: float | None) -> dict[str, Any]:
+    return {
+        "method": res.method,
+        "assignment": {str(i): j for i, j in sorted(res.assignment.items())},
+        "objective": round(res.objective, 6),
+        # against the best upper bound on the optimum (the optimum once proven)
+        "ratio": None if bound is None or bound <= 1e-9 else round(res.objective / bound, 6),
+        "rounds": res.rounds,
+        "converged": res.converged,
+    }
+
+
+def _allocation(p: SubsystemPlan) -> dict[str, Any]:
+    a = p.allocation
+    flown, cert = a.flown, a.certificate
+    bound = None if cert is None else cert.bound
+    out: dict[str, Any] = {
+        "centre": p.subsystem.centre,
+        "mode": p.mode.value,
+        "allocator": a.allocator,
+        "method": flown.method,
+        "online": list(p.online),
+        "tasks": list(p.tasks),
+        "kept_tasks": list(p.kept),
+        "dropped_tasks": [t for t in p.tasks if t not in p.kept],
+        "assignment": {str(i): j for i, j in sorted(flown.assignment.items())},
+        "objective": round(flown.objective, 6),
+        "exact_objective": None if a.optimal is None else round(a.optimal.objective, 6),
+        "rounds": flown.rounds,
+        "converged": flown.converged,
+        "paper": _result(a.paper, bound),
+        "optimal": None,
+    }
+    if a.optimal is not None and cert is not None:
+        out["optimal"] = {**_result(a.optimal, bound), "certificate": cert.as_dict()}
+    return out
+
+
 def to_dict(scenario: Scenario, result: ReplanResult) -> dict[str, Any]:
     centre_of = {i: p.subsystem.centre for p in result.plans for i in p.subsystem.members}
     uavs = {
         str(u.id): {
             "initial_task": u.task,
             "final_task": result.final_task[u.id],
-            "note": result.note(u.id),
+            "note": result.note(u),
             "fault": None if u.fault_type is None else u.fault_type.value,
             "level": u.level.label,
             "range_m": None if u.fault_type is FaultType.NF else round(u.range_m, 3),
@@ -39,23 +78,7 @@ def to_dict(scenario: Scenario, result: ReplanResult) -> dict[str, Any]:
     for p in result.plans:
         if not p.tasks:
             continue  # a subsystem without tasks (paper 4.1) has nothing to allocate
-        allocations.append(
-            {
-                "centre": p.subsystem.centre,
-                "mode": p.mode.value,
-                "method": p.result.method,
-                "online": list(p.online),
-                "tasks": list(p.tasks),
-                "kept_tasks": list(p.kept),
-                "dropped_tasks": [t for t in p.tasks if t not in p.kept],
-                "assignment": {str(i): j for i, j in sorted(p.result.assignment.items())},
-                "objective": round(p.result.objective, 6),
-                "exact_objective": None if p.exact is None else round(p.exact.objective, 6),
-                "exact_note": p.exact_note,
-                "rounds": p.result.rounds,
-                "converged": p.result.converged,
-            }
-        )
+        allocations.append(_allocation(p))
     return {
         "scenario": scenario.name,
         "requesting": list(result.requesting),
@@ -97,15 +120,29 @@ def format_table(data: dict[str, Any]) -> str:
     for s in data["subsystems"]:
         lines.append(f"  centre U{s['centre']}: " + ", ".join(f"U{m}" for m in s["members"]))
     for a in data["allocations"]:
-        exact = "n/a" if a["exact_objective"] is None else f"{a['exact_objective']:.3f}"
-        lines.append(
-            f"  allocation U{a['centre']}: {a['method']} ({a['mode']}), rounds {a['rounds']}, "
-            f"objective {a['objective']:.3f}, exact {exact}"
-            + (
-                f", dropped {', '.join(f'T{t}' for t in a['dropped_tasks'])}"
-                if a["dropped_tasks"]
-                else ""
+        lines.append(f"  allocation U{a['centre']} ({a['mode']}): {a['allocator']} flies" + (
+            f", dropped {', '.join(f'T{t}' for t in a['dropped_tasks'])}"
+            if a["dropped_tasks"]
+            else ""
+        ))
+        for name in ("optimal", "paper"):
+            r = a[name]
+            if r is None:
+                continue
+            ratio = "" if r["ratio"] is None else f", ratio {r['ratio']:.4f}"
+            if name == "optimal":
+                c = r["certificate"]
+                how = f"{c['status']}, {c['nodes']} node{'' if c['nodes'] == 1 else 's'}" + (
+                    "" if c["status"] == "optimal"
+                    else ", no bound" if c["gap"] is None
+                    else f", gap {c['gap']:.3g}"
+                )
+            else:
+                how = f"{r['rounds']} round{'' if r['rounds'] == 1 else 's'}" + (
+                    "" if r["converged"] else ", repaired"
+                )
+            lines.append(
+                f"    {name:<7} {r['method']:<24} objective {r['objective']:9.3f}{ratio} ({how})"
             )
-        )
     lines.append(f"task completion rate {100 * data['task_completion_rate']:.0f} %")
     return "\n".join(lines)

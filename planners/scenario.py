@@ -7,6 +7,7 @@ exit with code 2 instead of a traceback.
 
 from __future__ import annotations
 
+import json
 import math
 from collections.abc import Mapping
 from dataclasses import replace
@@ -32,6 +33,8 @@ from planners.model import (
 DEFAULT_ORIGIN = (47.397742, 8.545594, 488.0)
 
 _PACKAGE_DIR = Path(__file__).resolve().parent
+# libyaml's loader where PyYAML was built with it: ten times faster on big fleets
+_LOADER = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 
 
 def config_dir() -> Path:
@@ -159,8 +162,8 @@ _PARAM_KEYS = {
     "epsilon",
     "max_rounds",
     "healthy_range_m",
-    "exact_max_uavs",
-    "exact_max_tasks",
+    "allocator",
+    "exact_max_nodes",
     "t_d_s",
     "delta_s",
 }
@@ -176,8 +179,15 @@ def _read_yaml(path: Path) -> Any:
         raise ScenarioError(
             str(path), "", f"not UTF-8 text: byte 0x{exc.object[exc.start]:02x} on line {line}"
         ) from None
+    if text.lstrip().startswith("{"):
+        # JSON is YAML's flow subset, and means what JSON says; its C parser
+        # reads a generated 100,000-UAV fleet in a second, PyYAML in minutes.
+        try:
+            return json.loads(text)
+        except json.JSONDecodeError:
+            pass  # flow-style YAML that is not JSON: YAML reads it (or says why not)
     try:
-        return yaml.safe_load(text)
+        return yaml.load(text, Loader=_LOADER)  # a safe loader (C or Python)
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}: " if mark else ""
@@ -206,9 +216,12 @@ def _parse_params(ck: _Checker, key: str, raw: dict[str, Any], base: Params | No
         if name in raw:
             lo_open = name in ("epsilon", "healthy_range_m", "lambda_sigma")
             out[name] = ck.number(_join(key, name), raw[name], lo=0.0, lo_open=lo_open)
-    for name in ("max_rounds", "exact_max_uavs", "exact_max_tasks"):
+    for name in ("max_rounds", "exact_max_nodes"):
         if name in raw:
             out[name] = ck.integer(_join(key, name), raw[name], lo=1)
+    if "allocator" in raw:
+        names = {a: a for a in Params.ALLOCATORS}
+        out["allocator"] = ck.choice(_join(key, "allocator"), raw["allocator"], names)
 
     def table(name: str, names: Mapping[str, Any], hi: float | None, full: bool) -> None:
         if name not in raw:

@@ -32,6 +32,7 @@ from gcs_bridge.mavlink.link import MavlinkAdapter
 from gcs_bridge.mesh.app import AppRunner, Outgoing
 from gcs_bridge.mesh.zenoh_adapter import AsyncMesh, MeshAgent
 from planners.estimation import path_estimator
+from planners.exact import warm_up
 from planners.model import Point, Scenario
 
 log = logging.getLogger(__name__)
@@ -120,6 +121,8 @@ async def run_bridges(
     """
     clock = AgentClock()
     estimate = path_estimator(scenario, config.estimator)
+    if scenario.params.allocator == "optimal":
+        warm_up()  # every agent solves the same MILP at once after a fault
     settings = config.mesh
     bridges: list[_Bridge] = []
     async with AsyncMesh(

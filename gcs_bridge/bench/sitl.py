@@ -34,7 +34,7 @@ def _one(name: str) -> tuple[dict[str, Any], float]:
         snap = load_scenario(Path(tmp) / "snapshot.yaml")
         est = scenario_estimator(snap, fallback=path_estimator(snap))
         t0 = time.perf_counter()
-        replan(snap, est, with_exact=False)
+        replan(snap, est, both=False)
         return report, 1000 * (time.perf_counter() - t0)
 
 

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 from typing import Any
+
+import msgspec
 
 from gcs_bridge.cli.common import fail, warn
 from planners.checks import geometry_issues
@@ -20,8 +21,9 @@ from planners.scenario import ScenarioError, load_scenario
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = (
         "Apply every fault of the scenario, divide the fleet into subsystems, "
-        "reallocate tasks with the paper's auctions and compare with the exact "
-        "optimum. Prints a table like the paper's Table 8, or JSON. Path lengths "
+        "reallocate tasks with the exact optimum and with the paper's auctions, side by "
+        "side (params.allocator says which one flies; default optimal). Prints a "
+        "table like the paper's Table 8, or JSON. Path lengths "
         "come from the scenario's path_estimates_m where given, else from the "
         "estimator; UAVs whose task changed get a refined (PSO) path."
     )
@@ -37,9 +39,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--own-estimates",
         action="store_true",
         help="ignore the scenario's path_estimates_m and estimate every pair",
-    )
-    parser.add_argument(
-        "--no-exact", action="store_true", help="skip the exact optimum (large subsystems)"
     )
 
 
@@ -73,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
         estimator = path_estimator(scenario, args.estimator)
         if not args.own_estimates:
             estimator = scenario_estimator(scenario, fallback=estimator)
-        result = replan(scenario, estimator, with_exact=not args.no_exact)
+        result = replan(scenario, estimator)
     except (ScenarioError, EstimateUnavailable) as exc:
         return fail(args, exc)
     data: dict[str, Any] = to_dict(scenario, result)
@@ -84,5 +83,8 @@ def run(args: argparse.Namespace) -> int:
     data["path_estimates_m"] = estimates
     for u, path in plan_paths(scenario, result, args.estimator).items():
         data["uavs"][str(u)]["waypoints_m"] = path
-    print(json.dumps(data, indent=2) if args.json else format_table(data))
+    if args.json:  # msgspec: the C encoder, with the same output as json.dumps(indent=2)
+        print(msgspec.json.format(msgspec.json.encode(data), indent=2).decode())
+    else:
+        print(format_table(data))
     return 0

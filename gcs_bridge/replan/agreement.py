@@ -39,6 +39,6 @@ def allocate_inputs(
             for t in tasks:
                 estimates.setdefault((u.id, t.id), PathEstimate(math.inf, (), math.inf))
     _, _, mode, problem = build_problem(members, tasks, scenario, estimates)
-    result = allocate(problem, mode)
+    result = allocate(problem, mode).flown
     final: dict[int, int | None] = {u.id: result.assignment.get(u.id) for u in members}
     return result, final

@@ -173,9 +173,11 @@ def build_report(
     first_sids = {i.sid for i in first_epoch}
     objective = 0.0
     agents_final: dict[int, int | None] = {}
+    flew = []  # what each subsystem's members computed (and flew) from its INPUTS
     for inp in state.inputs:
         res, sub_final = allocate_inputs(inp, sc)
         objective += res.objective
+        flew.append({"centre": inp.sid[0], "method": res.method})
         if inp.sid in first_sids:
             agents_final.update(sub_final)
     latency = _ms_between(inj, _last_ack(state, first_sids))
@@ -194,7 +196,7 @@ def build_report(
     try:
         snap_sc = load_scenario(snap_path)
         ref = replan(
-            snap_sc, scenario_estimator(snap_sc, fallback=path_estimator(snap_sc)), with_exact=False
+            snap_sc, scenario_estimator(snap_sc, fallback=path_estimator(snap_sc)), both=False
         )
         ref_final = {i: ref.final_task[i] for i in agents_final}
         # what the vehicles fly; a UAV whose bridge was taken down flies on
@@ -241,6 +243,8 @@ def build_report(
         "uavs": uavs,
         "task_completion_rate": round(rate, 6),
         "total_objective": round(objective, 6),
+        "allocator": sc.params.allocator,
+        "allocations": flew,
         "replan_latency_ms": latency,
         "timings_ms": timings,
         "later_epochs": later_epochs,
@@ -315,6 +319,11 @@ def format_summary(report: dict[str, Any]) -> str:
         "",
         f"task completion rate {100 * report['task_completion_rate']:.0f} %, "
         f"total objective {report['total_objective']:.3f}, replans {report['replans']}",
+        f"allocator {report['allocator']}: "
+        + (
+            ", ".join(f"U{a['centre']} {a['method']}" for a in report["allocations"])
+            or "nothing to allocate"
+        ),
         "after the fault's injection: detected "
         + ms(t.get("detected"))
         + ", subsystem formed "

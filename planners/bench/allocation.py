@@ -2,10 +2,18 @@
 
 For each mode (many-to-one: online >= tasks; one-to-one: online < tasks) it
 draws subsystems until it has N of that mode with at least one UAV to assign,
-and reports objective / exact optimum of the paper's allocator (the auction
-of the mode), of the other auctions and of the outside peers CBAA and CBBA
-(`planners.baselines`, completed to a feasible assignment by the same repair
-rule; their objective before repair is reported too), plus rounds.
+and reports objective / exact optimum (`planners.exact`, certified) of what
+flies by default (`optimal`), of the bounded fallback alone (the paper's
+auction improved by local search, what flies when the node limit is hit),
+of the paper's allocator (the auction of the mode), of the other auctions
+and of the outside peers CBAA and CBBA (`planners.baselines`, completed to a
+feasible assignment by the same repair rule; their objective before repair
+is reported too), plus rounds.
+
+A "sizes" part draws subsystems of fixed sizes from 3 to 30 UAVs and
+reports, per size, how many the exact solver certified, its median and 95th
+percentile time on this machine (one thread), and the mean and worst ratio
+of the flown allocation, the fallback and the paper's auctions.
 
 A second part runs 10 x 10 one-to-one instances (every pair reachable,
 costs from random positions) against the Hungarian optimum:
@@ -17,8 +25,7 @@ costs from random positions) against the Hungarian optimum:
   issue's "8.8 % above the Hungarian optimum cost").
 - "mixed": random fault levels, priorities, values and original tasks
   (retention bonus); still linear with one UAV per task. Gap = (Hungarian
-  objective − objective) / Hungarian objective. The branch and bound is left
-  out there: on these instances it takes seconds each.
+  objective − objective) / Hungarian objective.
 
 Rounds: one auction round is one bid/settle exchange among all members;
 one CBAA/CBBA round is one auction phase and one exchange with the direct
@@ -43,8 +50,8 @@ from planners.allocation import (
     Mode,
     benefit_auction,
     consensus_auction,
-    exact_optimum,
     is_feasible,
+    objective,
 )
 from planners.baselines import (
     ConsensusRun,
@@ -54,9 +61,29 @@ from planners.baselines import (
     line_graph,
     random_square_problem,
 )
+from planners.exact import local_search, solve_exact
 from planners.instances import random_problem
+from planners.pipeline import paper_allocator
 from planners.scenario import load_defaults
 
+
+def _optimal(pb: AllocationProblem, mode: Mode) -> AllocationResult:
+    """What flies by default: the certified optimum, or the bounded fallback."""
+    return solve_exact(pb, fallback=paper_allocator(pb, mode))[0]
+
+
+def _fallback(pb: AllocationProblem, mode: Mode) -> AllocationResult:
+    """What flies when the node limit stops the solver: the paper's auction
+    of the mode improved by local search."""
+    start = paper_allocator(pb, mode)
+    final = local_search(pb, start.assignment)
+    return AllocationResult(final, objective(pb, final), start.rounds, True, "local_search")
+
+
+FLOWN: dict[str, Callable[[AllocationProblem, Mode], AllocationResult]] = {
+    "optimal": _optimal,
+    "local_search": _fallback,
+}
 AUCTIONS: dict[str, Callable[[AllocationProblem], AllocationResult]] = {
     "dynamic_benefit": benefit_auction,
     "traditional": partial(benefit_auction, adjust=False),
@@ -89,8 +116,12 @@ def _random_subsystems(per_mode: int, rng: np.random.Generator) -> dict[str, Any
             continue
         counts[mode.value] += 1
         r = rows[mode.value]
-        exact, t_exact = _timed(partial(exact_optimum, pb))
+        (exact, cert), t_exact = _timed(partial(solve_exact, pb))
+        if cert.status != "optimal":
+            raise AssertionError(f"reference not certified: {cert}")
         results: dict[str, tuple[AllocationResult, float]] = {}
+        for name, flown in FLOWN.items():
+            results[name] = _timed(partial(flown, pb, mode))
         for name, fn in AUCTIONS.items():
             results[name] = _timed(partial(fn, pb))
         for name, peer in PEERS.items():
@@ -113,7 +144,7 @@ def _random_subsystems(per_mode: int, rng: np.random.Generator) -> dict[str, Any
     modes: dict[str, Any] = {}
     for mode_name, r in rows.items():
         summary = {}
-        for name in (*AUCTIONS, *PEERS):
+        for name in (*FLOWN, *AUCTIONS, *PEERS):
             ratios = r.get(f"{name}_ratio", [])
             s: dict[str, Any] = {
                 "mean_ratio": round(statistics.fmean(ratios), 4) if ratios else None,
@@ -149,7 +180,7 @@ def _square(instances: int, rng: np.random.Generator, uniform: bool) -> dict[str
         line = line_graph(pb.uavs)
         results.update({f"{n}_line": fn(pb, line).result for n, fn in PEERS.items()})
         if uniform:
-            results["exact"] = exact_optimum(pb)
+            results["exact"] = solve_exact(pb)[0]
             agree.append(float(abs(results["exact"].objective - ref.objective) <= 1e-9))
 
         def cost(res: AllocationResult, pb: AllocationProblem = pb) -> float:
@@ -185,6 +216,57 @@ def _square(instances: int, rng: np.random.Generator, uniform: bool) -> dict[str
     return out
 
 
+SIZES = ((3, 2), (5, 3), (8, 5), (12, 8), (16, 8), (20, 10), (25, 12), (30, 15))
+FAST_MS = 20.0  # the certification time the sizes part counts up to 20 x 10
+
+
+def _sizes(per_size: int, rng: np.random.Generator) -> dict[str, Any]:
+    rows: dict[str, Any] = {}
+    small_times: list[float] = []
+    for n, m in SIZES:
+        times: list[float] = []
+        certified = 0
+        ratios: dict[str, list[float]] = {"optimal": [], "local_search": [], "paper": []}
+        while len(times) < per_size:
+            mode, pb = random_problem(rng, n_uavs=(n, n), n_tasks=(m, m))
+            if not pb.uavs:
+                continue
+            paper = paper_allocator(pb, mode)
+            (flown, cert), dt = _timed(partial(solve_exact, pb, fallback=paper))
+            times.append(1000 * dt)
+            certified += cert.status == "optimal"
+            for name, res in (
+                ("optimal", flown),
+                ("local_search", _fallback(pb, mode)),
+                ("paper", paper),
+            ):
+                ratio = _ratio(res.objective, cert.bound)
+                if ratio is not None:
+                    ratios[name].append(ratio)
+        if n <= 20 and m <= 10:
+            small_times += times
+        times.sort()
+        rows[f"{n}x{m}"] = {
+            "uavs": n,
+            "tasks": m,
+            "instances": per_size,
+            "certified_share": round(certified / per_size, 4),
+            "median_ms": round(statistics.median(times), 2),
+            "p95_ms": round(times[min(len(times) - 1, int(0.95 * len(times)))], 2),
+            **{
+                f"{name}_{stat}": round(fn(v), 5) if v else None
+                for name, v in ratios.items()
+                for stat, fn in (("mean", statistics.fmean), ("worst", min))
+            },
+        }
+    return {
+        "rows": rows,
+        f"share_within_{FAST_MS:g}ms_up_to_20x10": round(
+            sum(t <= FAST_MS for t in small_times) / len(small_times), 4
+        ),
+    }
+
+
 def run(quick: bool, seed: int) -> dict[str, Any]:
     per_mode = 100 if quick else 500
     square_n = 20 if quick else 100
@@ -195,6 +277,7 @@ def run(quick: bool, seed: int) -> dict[str, Any]:
     out["rounds_dynamic_over_traditional"] = round(
         m2o["dynamic_benefit"]["mean_rounds"] / m2o["traditional"]["mean_rounds"], 4
     )
+    out["sizes"] = _sizes(10 if quick else 50, np.random.default_rng([seed, 30]))
     sq_rng = np.random.default_rng([seed, SQUARE_N])
     out["square"] = {
         "n": SQUARE_N,
@@ -263,11 +346,36 @@ def format_table(result: dict[str, Any]) -> str:
                     f"{100 * s['optimal_share']:>7.1f}% {s['mean_rounds']:>7.2f} "
                     f"{s['max_rounds']:>5}"
                 )
+    sz = result.get("sizes")
+    if sz:
+        lines += [
+            "exact solver by size (random subsystems; ratio = objective / certified bound):",
+            f"  {'size':<7} {'n':>4} {'cert':>6} {'med ms':>7} {'p95 ms':>7}  "
+            f"{'flown mean/worst':>17}  {'fallback mean/worst':>20}  {'paper mean/worst':>17}",
+        ]
+        for name, row in sz["rows"].items():
+
+            def pair(key: str, row: dict[str, Any] = row) -> str:
+                mean, worst = row[f"{key}_mean"], row[f"{key}_worst"]
+                return "-" if mean is None else f"{mean:.4f}/{worst:.4f}"
+
+            lines.append(
+                f"  {name:<7} {row['instances']:>4} {100 * row['certified_share']:>5.0f}% "
+                f"{row['median_ms']:>7.1f} {row['p95_ms']:>7.1f}  {pair('optimal'):>17}  "
+                f"{pair('local_search'):>20}  {pair('paper'):>17}"
+            )
+        key = f"share_within_{FAST_MS:g}ms_up_to_20x10"
+        lines.append(
+            f"  certified within {FAST_MS:g} ms, sizes up to 20 x 10: {100 * sz[key]:.1f}% "
+            "(this machine, one thread)"
+        )
     lines += [
         "",
         "legend: mean / worst = objective over the exact optimum (1 = optimal); optimal =",
         "share of instances where it is; rounds = mean auction rounds, max = the most in one",
         "instance; conv = share converged within the round cap; t/exact = median time over",
-        "the exact solver's.",
+        "the exact solver's. optimal = what flies by default (the certified MILP optimum, or",
+        "the fallback when the node limit is hit); local_search = that fallback alone (the",
+        "paper's auction of the mode, improved by moves and swaps).",
     ]
     return "\n".join(lines)

@@ -1,9 +1,8 @@
-"""Allocation: objective by hand, exact optimum against brute force, properties."""
+"""Allocation: objective by hand, the auctions' properties against enumeration."""
 
 from __future__ import annotations
 
 import itertools
-import math
 
 import numpy as np
 import pytest
@@ -12,11 +11,9 @@ from hypothesis import strategies as st
 
 from planners.allocation import (
     AllocationProblem,
-    ExactTooLarge,
     Mode,
     benefit_auction,
     consensus_auction,
-    exact_optimum,
     is_feasible,
     objective,
 )
@@ -24,6 +21,7 @@ from planners.instances import random_subsystem
 from planners.model import Priority
 from planners.pipeline import build_problem
 from planners.scenario import load_defaults
+from tests.support.oracle import branch_and_bound
 
 PARAMS = load_defaults()[1]
 
@@ -53,15 +51,6 @@ def test_objective_by_hand() -> None:
     # both on T10: Re = 1 - (1 - 0.5)(1 - 0.25) = 0.625; T20 uncovered gives 0 (corrected (8))
     expected = w1 * 100 * 0.625 - w2 * (0.5 + 1.0)
     assert objective(pb, {1: 10, 2: 10}) == pytest.approx(expected)
-
-
-def brute_force(pb: AllocationProblem) -> float:
-    best = -math.inf
-    for combo in itertools.product(*(pb.feasible[i] for i in pb.uavs)):
-        a = dict(zip(pb.uavs, combo, strict=True))
-        if is_feasible(pb, a):
-            best = max(best, objective(pb, a))
-    return best
 
 
 @st.composite
@@ -119,38 +108,17 @@ def test_task_selection_rule(case) -> None:  # type: ignore[no-untyped-def]
 @given(subsystems())
 def test_allocators_feasible_and_bounded(case) -> None:  # type: ignore[no-untyped-def]
     *_, pb, reach = case
-    exact = exact_optimum(pb)
-    assert is_feasible(pb, exact.assignment)
+    best = objective(pb, branch_and_bound(pb))
     dyn = benefit_auction(pb)
     trad = benefit_auction(pb, adjust=False)
     cons = consensus_auction(pb)
     for res in (dyn, trad, cons):
         assert is_feasible(pb, res.assignment)
-        assert res.objective <= exact.objective + 1e-9
+        assert res.objective <= best + 1e-9
         for i, j in res.assignment.items():
             assert j in reach[i]
     assert dyn.rounds <= PARAMS.max_rounds and trad.rounds <= PARAMS.max_rounds
     assert cons.rounds <= len(pb.uavs)  # each round assigns at least one UAV
-
-
-@settings(max_examples=120, deadline=None)
-@given(subsystems(max_uavs=6, max_tasks=4))
-def test_exact_equals_brute_force(case) -> None:  # type: ignore[no-untyped-def]
-    *_, pb, _ = case
-    assert exact_optimum(pb).objective == pytest.approx(brute_force(pb), abs=1e-9)
-
-
-def test_exact_refuses_beyond_documented_size() -> None:
-    n = PARAMS.exact_max_uavs + 1
-    pb = tiny_problem(
-        uavs=tuple(range(1, n + 1)),
-        p=dict.fromkeys(range(1, n + 1), 0.5),
-        level=dict.fromkeys(range(1, n + 1), 0),
-        cost={(i, j): 0.5 for i in range(1, n + 1) for j in (10, 20)},
-        original=dict.fromkeys(range(1, n + 1), 10),
-    )
-    with pytest.raises(ExactTooLarge, match="exact_max_uavs"):
-        exact_optimum(pb)
 
 
 def test_equal_scores_break_ties_deterministically() -> None:

@@ -3,7 +3,7 @@
 Independent references: hand-computed answers on tiny instances, the
 sequential greedy assignment (the paper's convergence results: CBAA, and CBBA
 with diminishing marginal gain, reach it on any connected graph), brute force
-over permutations, and scipy's Hungarian method against our branch and bound.
+over permutations, and scipy's Hungarian method against the exact MILP.
 """
 
 from __future__ import annotations
@@ -17,7 +17,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from planners.allocation import AllocationProblem, exact_optimum, is_feasible, objective
+from planners.allocation import AllocationProblem, is_feasible, objective
 from planners.baselines import (
     GraphError,
     _Act,
@@ -35,6 +35,7 @@ from planners.baselines import (
     random_square_problem,
     static_scores,
 )
+from planners.exact import solve_exact
 from planners.instances import random_problem
 from planners.model import Priority
 from planners.scenario import load_defaults
@@ -149,7 +150,7 @@ def test_problem_scores_and_answers_by_hand() -> None:
     h = hungarian_optimum(pb)
     assert h.assignment == {1: 2, 2: 1}
     assert h.objective == pytest.approx(2 * w1 * 50 - w2 * 0.5)
-    assert exact_optimum(pb).objective == pytest.approx(h.objective)
+    assert solve_exact(pb)[0].objective == pytest.approx(h.objective)
 
 
 def test_completion_seats_every_uav() -> None:
@@ -331,13 +332,13 @@ def brute_force_square(pb: AllocationProblem) -> float:
 
 
 @pytest.mark.parametrize("uniform", [True, False])
-def test_hungarian_matches_exact_optimum_on_square_instances(uniform: bool) -> None:
+def test_hungarian_matches_the_exact_milp_on_square_instances(uniform: bool) -> None:
     rng = np.random.default_rng(21 if uniform else 22)
     for n in range(1, 8):
         for _ in range(6 if n <= 5 else 2):
             pb = random_square_problem(rng, PARAMS, n, uniform=uniform)
             h = hungarian_optimum(pb)
-            e = exact_optimum(pb)
+            e, _ = solve_exact(pb)
             assert is_feasible(pb, h.assignment)
             assert h.objective == pytest.approx(e.objective, abs=1e-9)
             if n <= 5:
@@ -363,7 +364,7 @@ def test_hungarian_respects_unreachable_pairs() -> None:
         )
         h = hungarian_optimum(pb)
         assert is_feasible(pb, h.assignment)
-        assert h.objective == pytest.approx(exact_optimum(pb).objective, abs=1e-9)
+        assert h.objective == pytest.approx(solve_exact(pb)[0].objective, abs=1e-9)
         assert h.objective == pytest.approx(brute_force_square(pb), abs=1e-9)
 
 

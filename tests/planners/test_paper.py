@@ -6,6 +6,7 @@ transcription of the paper's tables, not from this code's output.
 
 from __future__ import annotations
 
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -28,6 +29,7 @@ def test_table_2_subsystems_from_table_1() -> None:
     assert got == expected
 
 
+@pytest.mark.parametrize("allocator", ["paper", "optimal"])
 @pytest.mark.parametrize(
     ("scenario", "table", "rate"),
     [
@@ -35,17 +37,25 @@ def test_table_2_subsystems_from_table_1() -> None:
         ("paper_4_2_2.yaml", ("section_4_2_2", "table_11_expected"), 0.8),
     ],
 )
-def test_allocation_tables(scenario: str, table: tuple[str, str], rate: float) -> None:
+def test_allocation_tables(
+    scenario: str, table: tuple[str, str], rate: float, allocator: str
+) -> None:
+    """The paper's auctions reproduce its tables; on these cases they are
+    optimal, so the exact allocator flies the same assignment."""
     sc = load_scenario(config_path(scenario))
+    sc = replace(sc, params=replace(sc.params, allocator=allocator))
     result = replan(sc)
     expected = TABLES[table[0]][table[1]]
     assert {u.id: u.task for u in result.uavs} == {i: row[0] for i, row in expected.items()}
     assert dict(result.final_task) == {i: row[1] for i, row in expected.items()}
     assert task_completion_rate(sc, result) == pytest.approx(rate)
     for plan in result.plans:
-        assert plan.exact is not None
-        assert plan.result.objective == pytest.approx(plan.exact.objective, abs=1e-9)
-        assert plan.result.converged
+        a = plan.allocation
+        assert a.optimal is not None and a.certificate is not None
+        assert a.certificate.status == "optimal"
+        assert a.paper.objective == pytest.approx(a.optimal.objective, abs=1e-9)
+        assert a.paper.converged
+        assert plan.result is (a.paper if allocator == "paper" else a.optimal)
 
 
 def test_scenarios_match_the_tables() -> None:

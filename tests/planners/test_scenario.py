@@ -6,12 +6,15 @@ import copy
 import json
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pytest
 import yaml
 
+from planners.instances import random_fleet, scenario_mapping
 from planners.scenario import ScenarioError, config_dir, load_scenario, parse_scenario
 
 GOOD: dict[str, Any] = {
@@ -145,6 +148,26 @@ def test_cli_refuses_broken_yaml(tmp_path: Path, text: str) -> None:
     assert str(bad) in proc.stderr
 
 
+def test_invalid_yaml_names_line_and_column(tmp_path: Path) -> None:
+    bad = tmp_path / "broken.yaml"
+    bad.write_text("uavs: [1, 2\n")
+    with pytest.raises(ScenarioError, match=r"invalid YAML: line 2, column 1: did not find"):
+        load_scenario(bad)
+
+
+def test_a_generated_fleet_reads_back_from_json_and_yaml(tmp_path: Path) -> None:
+    """JSON is YAML: the same file written either way loads to the same scenario."""
+    sc = random_fleet(np.random.default_rng(4), 60)
+    raw = scenario_mapping(sc)
+    (tmp_path / "f.json").write_text(json.dumps(raw))
+    (tmp_path / "f.yaml").write_text(yaml.safe_dump(raw))
+    for name in ("f.json", "f.yaml"):
+        assert replace(load_scenario(tmp_path / name), source=sc.source) == sc
+    # flow-style YAML that is not JSON still reads as YAML
+    (tmp_path / "flow.yaml").write_text("{uavs: [{id: 1, position_m: [0, 0]}], name: f}")
+    assert load_scenario(tmp_path / "flow.yaml").uavs[0].id == 1
+
+
 def test_cli_missing_file() -> None:
     proc = run_cli("plan", "does/not/exist.yaml")
     assert proc.returncode == 2 and "cannot read" in proc.stderr
@@ -160,7 +183,12 @@ def test_cli_plan_json_shape() -> None:
     assert data["uavs"]["1"]["final_task"] is None and data["uavs"]["2"]["final_task"] == 4
     (alloc,) = data["allocations"]
     assert alloc["centre"] == 4 and alloc["objective"] == alloc["exact_objective"]
-    assert alloc["rounds"] >= 1
+    assert alloc["allocator"] == "optimal" and alloc["method"] == "exact"
+    assert alloc["optimal"]["certificate"]["status"] == "optimal"
+    # the paper's auction side by side: Table 8 is its result, and optimal here
+    assert alloc["paper"]["method"] == "dynamic_benefit_auction"
+    assert alloc["paper"]["rounds"] >= 1 and alloc["paper"]["ratio"] == 1.0
+    assert alloc["paper"]["assignment"] == alloc["assignment"]
 
 
 def test_cli_refuses_a_file_that_is_not_utf8(tmp_path: Path) -> None:

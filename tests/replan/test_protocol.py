@@ -79,7 +79,7 @@ def test_table_1_subsystems_equal_the_reference() -> None:
         for e in a.events:
             if isinstance(e, SubsystemFormed) and e.centre == i:
                 got[i] = e.members
-    ref = replan(sc, with_exact=False)
+    ref = replan(sc, both=False)
     assert got == {p.subsystem.centre: p.subsystem.members for p in ref.plans}
     assert len(got) == 13
     assert_quiet(fleet)
@@ -127,7 +127,7 @@ def test_fleet_100_snapshot_equals_the_reference() -> None:
 
     sc = load_scenario(config_path("fleet_100.yaml"))
     est = path_estimator(sc)
-    ref = replan(sc, est, with_exact=False)
+    ref = replan(sc, est, both=False)
     fleet = build_fleet(sc, estimator=est, fault_at=FAULT_AT)
     for k in range(1, 31):  # in steps: the bus bounds the events of one run() call
         fleet.run(until=float(k))

@@ -84,7 +84,7 @@ def run_peers(
 
 
 def check_against_reference(sc: Any, results: dict[int, Any]) -> None:
-    ref = replan(sc, scenario_estimator(sc, fallback=path_estimator(sc)), with_exact=False)
+    ref = replan(sc, scenario_estimator(sc, fallback=path_estimator(sc)), both=False)
     original = {u.id: u.task for u in sc.uavs}
     final = {i: (r["actions"][-1] if r["actions"] else original[i]) for i, r in results.items()}
     assert final == dict(ref.final_task)

@@ -49,6 +49,9 @@ def test_paper_4_2_2_flies_table_11(tmp_path: Path) -> None:
     final = {int(k): v["final_task"] for k, v in report["uavs"].items()}
     assert final == {1: 2, 2: None, 3: None, 4: 4, 5: 3, 6: None, 7: 5}
     assert report["task_completion_rate"] == pytest.approx(0.8)
+    # the default allocator flew: every subsystem's certified optimum
+    assert report["allocator"] == "optimal"
+    assert report["allocations"] and {a["method"] for a in report["allocations"]} == {"exact"}
     assert (tmp_path / "mission_uav1.plan").is_file()
     assert (tmp_path / "field.png").stat().st_size > 10_000
 
