@@ -204,6 +204,16 @@ class AllocationAgreed(Event):
 
 
 @dataclass(frozen=True, kw_only=True)
+class DecisionAdopted(Event):
+    """This member had computed another assignment; it flies its centre's."""
+
+    name = "decision_adopted"
+    sid: Sid
+    task: int | None
+    before: int | None
+
+
+@dataclass(frozen=True, kw_only=True)
 class AcksCounted(Event):
     name = "acks"
     agreed: int

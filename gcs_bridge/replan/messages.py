@@ -113,11 +113,19 @@ class Ack(_Message, frozen=True, tag="ack"):
     digest: str
 
 
-Message = Beacon | Request | Join | Roster | Estimates | Inputs | Ack
+class Decision(_Message, frozen=True, tag="decision"):
+    """The centre's assignment, sent when members acknowledged another one:
+    every member then flies this (the defined outcome of a disagreement)."""
+
+    sid: Sid
+    assignment: dict[int, int | None]  # member -> task (None: exits)
+
+
+Message = Beacon | Request | Join | Roster | Estimates | Inputs | Ack | Decision
 
 KINDS: Final = {
     cls.__struct_config__.tag: cls
-    for cls in (Beacon, Request, Join, Roster, Estimates, Inputs, Ack)
+    for cls in (Beacon, Request, Join, Roster, Estimates, Inputs, Ack, Decision)
 }
 _decoder = msgspec.json.Decoder(Message)
 _encoder = msgspec.json.Encoder()

@@ -67,6 +67,7 @@ from gcs_bridge.events import (
     AcksCounted,
     AllocationAgreed,
     CentreLost,
+    DecisionAdopted,
     Event,
     FaultDetected,
     RequestSent,
@@ -81,6 +82,7 @@ from gcs_bridge.replan.agreement import allocate_inputs, digest_of
 from gcs_bridge.replan.messages import (
     Ack,
     Beacon,
+    Decision,
     Estimate,
     Estimates,
     Inputs,
@@ -229,6 +231,7 @@ class ReplanProtocol:
         self._next_beacon = math.inf
         self._my_request: Request | None = None
         self._last_ack: Ack | None = None  # to re-ack when our ack was lost
+        self._flying: int | None = None  # the task our last allocation gave us
         self._send: list[Outgoing] = []
         self._actions: list[Action] = []
         self._events: list[Event] = []
@@ -314,6 +317,8 @@ class ReplanProtocol:
                 self._on_inputs(delivery, message, now)
             case Ack():
                 self._on_ack(delivery, message, now)
+            case Decision():
+                self._on_decision(delivery, message, now)
         return self._flush()
 
     # -- output ----------------------------------------------------------------------------
@@ -491,6 +496,8 @@ class ReplanProtocol:
             self._send.append(_out(s.roster))
         elif s.phase is Phase.CONFIRM and s.inputs is not None:
             self._send.append(_out(s.inputs))
+        elif s.phase is Phase.DECIDE and s.sid is not None:
+            self._send.append(_out(Decision(s.sid, s.final)))
 
     def _deadline(self, s: Session, now: float) -> None:
         if s.phase is Phase.COLLECT:
@@ -500,10 +507,9 @@ class ReplanProtocol:
         elif s.phase is Phase.ESTIMATE:
             self._send_inputs(s, now)
         elif s.phase is Phase.CONFIRM:
-            members = len(s.inputs.members) if s.inputs else 0
-            agreed = sum(1 for v in s.acks.values() if v == s.digest)
-            self._event(AcksCounted(at=now, agreed=agreed, members=members))
-            self._close(now, "confirmed" if agreed == members else "partially_confirmed")
+            self._count_acks(s, now, final=True)
+        elif s.phase is Phase.DECIDE:
+            self._close(now, "decided_partially")
         else:  # a member phase: the centre went silent
             log.warning("U%d: session %s timed out in %s", self.uav_id, s.sid, s.phase.value)
             self._close(now, f"timeout_{s.phase.value}")
@@ -699,7 +705,7 @@ class ReplanProtocol:
         s.digest = self._apply_inputs(s, s.inputs, now)
         s.acks[self.uav_id] = s.digest
         self._send.append(_out(s.inputs))
-        self._maybe_done(s, now)
+        self._count_acks(s, now, final=False)
 
     def _on_inputs(self, d: Delivery, inp: Inputs, now: float) -> None:
         s = self.session
@@ -722,18 +728,65 @@ class ReplanProtocol:
 
     def _on_ack(self, d: Delivery, a: Ack, now: float) -> None:
         s = self.session
-        if s is None or s.phase is not Phase.CONFIRM or a.sid != s.sid or a.uav != d.origin:
+        if s is None or a.sid != s.sid or a.uav != d.origin:
             return
-        s.acks[d.origin] = a.digest
-        self._maybe_done(s, now)
+        if s.phase is Phase.CONFIRM:
+            s.acks[d.origin] = a.digest
+            self._count_acks(s, now, final=False)
+        elif s.phase is Phase.DECIDE:
+            s.acks[d.origin] = a.digest
+            if all(v == s.digest for v in s.acks.values()):
+                self._close(now, "decided")
 
-    def _maybe_done(self, s: Session, now: float) -> None:
-        assert s.inputs is not None
+    def _count_acks(self, s: Session, now: float, *, final: bool) -> None:
+        """Once every member acknowledged (or at the deadline, `final`): close
+        when all computed the centre's assignment; when some computed another
+        (a solver that differs between machines, say) the centre's decides,
+        and is sent until they acknowledge it."""
+        assert s.inputs is not None and s.sid is not None
         members = set(s.inputs.member_ids)
-        if members <= set(s.acks):
-            agreed = sum(1 for v in s.acks.values() if v == s.digest)
-            self._event(AcksCounted(at=now, agreed=agreed, members=len(members)))
-            self._close(now, "confirmed" if agreed == len(members) else "disagreement")
+        if not final and not members <= set(s.acks):
+            return
+        agreed = sum(1 for v in s.acks.values() if v == s.digest)
+        self._event(AcksCounted(at=now, agreed=agreed, members=len(members)))
+        if agreed < len(s.acks):
+            log.warning(
+                "U%d: session %s: %d of %d members computed another assignment; "
+                "sending the centre's", self.uav_id, s.sid, len(s.acks) - agreed, len(members),
+            )
+            self._enter(s, Phase.DECIDE, now)
+            self._send.append(_out(Decision(s.sid, s.final)))
+        else:
+            self._close(now, "confirmed" if agreed == len(members) else "partially_confirmed")
+
+    def _on_decision(self, d: Delivery, dec: Decision, now: float) -> None:
+        """Our centre decided, after acknowledgements that differed: fly its
+        assignment (also when its INPUTS never reached us)."""
+        if dec.sid[0] != d.origin or self.uav_id not in dec.assignment:
+            return
+        task = dec.assignment[self.uav_id]
+        digest = digest_of(dec.assignment)
+        s, last = self.session, self._last_ack
+        if s is not None and s.sid == dec.sid and s.phase in (Phase.JOINED, Phase.ROSTERED):
+            before = self.member_state().task
+            self._adopt(dec, task, before, s.paths.get(task) if task is not None else None, now)
+            self._close(now, "decided")
+            self.resolved.add(dec.sid)
+        elif last is not None and last.sid == dec.sid and digest != last.digest:
+            self._adopt(dec, task, self._flying, None, now)
+        elif last is None or last.sid != dec.sid:
+            return
+        self._last_ack = Ack(dec.sid, self.uav_id, digest)
+        self._send.append(_out(self._last_ack))
+
+    def _adopt(
+        self, dec: Decision, task: int | None, before: int | None,
+        path: PathEstimate | None, now: float,
+    ) -> None:
+        self._event(DecisionAdopted(at=now, sid=dec.sid, task=task, before=before))
+        if task != before:
+            self._actions.append(Action(task, True, path))
+        self._flying = task
 
     # -- the allocation ---------------------------------------------------------------------
 
@@ -741,9 +794,11 @@ class ReplanProtocol:
         """Compute the subsystem's allocation from INPUTS; act on our own part."""
         _, final = allocate_inputs(inputs, self.scenario)
         self._event(AllocationAgreed(at=now, sid=inputs.sid, assignment=final, inputs=inputs))
+        s.final = final
         me = inputs.member(self.uav_id)
         assert me is not None
         new = final.get(self.uav_id)
+        self._flying = new
         changed = new != me.task
         path = s.paths.get(new) if changed and new is not None else None
         self._actions.append(Action(new, changed, path))

@@ -24,6 +24,7 @@ class Phase(Enum):
     GATHER = "gather"  # centre: waiting for joins
     ESTIMATE = "estimate"  # centre: waiting for estimates
     CONFIRM = "confirm"  # centre: waiting for acks
+    DECIDE = "decide"  # centre: acks disagreed; waiting for acks of its decision
     JOINED = "joined"  # member: waiting for the roster
     ROSTERED = "rostered"  # member: waiting for inputs
 
@@ -35,7 +36,8 @@ NEXT_PHASES: Final[Mapping[Phase, frozenset[Phase]]] = {
     Phase.COLLECT: frozenset({Phase.GATHER, Phase.JOINED}),
     Phase.GATHER: frozenset({Phase.ESTIMATE}),
     Phase.ESTIMATE: frozenset({Phase.CONFIRM}),
-    Phase.CONFIRM: frozenset(),
+    Phase.CONFIRM: frozenset({Phase.DECIDE}),
+    Phase.DECIDE: frozenset(),
     Phase.JOINED: frozenset({Phase.ROSTERED, Phase.GATHER, Phase.JOINED}),
     Phase.ROSTERED: frozenset({Phase.GATHER, Phase.JOINED}),
 }
@@ -53,6 +55,7 @@ TIMING: Final[Mapping[Phase, tuple[str | None, bool]]] = {
     Phase.GATHER: ("join_window_s", True),
     Phase.ESTIMATE: ("estimate_window_s", True),
     Phase.CONFIRM: ("ack_window_s", True),
+    Phase.DECIDE: ("ack_window_s", True),
     Phase.JOINED: ("member_timeout_s", True),
     Phase.ROSTERED: (None, True),
 }
@@ -76,4 +79,5 @@ class Session:
     inputs: Inputs | None = None
     acks: dict[int, str] = field(default_factory=dict)
     digest: str | None = None
+    final: dict[int, int | None] = field(default_factory=dict)  # the assignment computed
     request_copies_left: int = 0

@@ -16,6 +16,7 @@ from gcs_bridge.replan.messages import (
     KINDS,
     Ack,
     Beacon,
+    Decision,
     Estimates,
     Inputs,
     Join,
@@ -69,13 +70,20 @@ messages = st.one_of(
         est=st.dictionaries(ids, estimates, max_size=6),
     ),
     st.builds(Ack, sid=sids, uav=ids, digest=st.text(min_size=1, max_size=16)),
+    st.builds(
+        Decision,
+        sid=sids,
+        assignment=st.dictionaries(ids, st.one_of(st.none(), ids), max_size=8),
+    ),
 )
 
 
 @given(messages)
 def test_every_message_round_trips_exactly(m: Message) -> None:
     assert decode(kind_of(m), encode(m)) == m
-    assert set(KINDS) == {"beacon", "request", "join", "roster", "estimates", "inputs", "ack"}
+    assert set(KINDS) == {
+        "beacon", "request", "join", "roster", "estimates", "inputs", "ack", "decision"
+    }
 
 
 @given(st.sampled_from(sorted(KINDS)), st.binary(max_size=200))

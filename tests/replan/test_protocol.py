@@ -347,3 +347,27 @@ def test_a_late_join_that_brings_no_new_task_is_counted() -> None:
     assert {i: finals(fleet)[i] for i in (1, 2, 3)} == allocate_inputs(inputs, sc)[1]
     for a in fleet.apps.values():
         assert not any(isinstance(e, SessionClosed) and "timeout" in e.outcome for e in a.events)
+
+
+def test_a_member_that_computes_another_assignment_flies_the_centres() -> None:
+    """The defined outcome of a disagreement: U3 holds other weights (as a
+    different solver or version would compute something else); the centre
+    sees its digest differ and sends its decision, which U3 flies."""
+    sc = load_scenario(config_path("paper_4_2_1.yaml"))
+    ref = dict(replan(sc).final_task)
+    fleet = build_fleet(sc, fault_at=FAULT_AT)
+    odd = replace(sc, params=replace(sc.params, w2=0.0, retention_bonus=0.0))
+    assert allocate_inputs_differs(sc, odd)
+    fleet.apps[3].protocol.scenario = odd
+    fleet.run(until=20.0)
+    assert finals(fleet) == ref
+    adopted = [e for e in fleet.apps[3].events if e.name == "decision_adopted"]
+    assert adopted and adopted[-1].task == ref[3]  # type: ignore[attr-defined]
+    closes = [e.outcome for e in fleet.apps[4].events if isinstance(e, SessionClosed)]
+    assert closes[-1] == "decided"
+    assert_quiet(fleet)
+
+
+def allocate_inputs_differs(sc: Scenario, odd: Scenario) -> bool:
+    """The odd weights really change the 4.2.1 assignment (else the test is void)."""
+    return dict(replan(odd).final_task) != dict(replan(sc).final_task)
