@@ -54,9 +54,11 @@ def assert_quiet(fleet: Fleet) -> None:
         assert a.session is None, f"U{i} still in {a.session.phase}"  # type: ignore[attr-defined]
 
 
+@pytest.mark.parametrize("allocator", ["optimal", "paper"])
 @pytest.mark.parametrize("name", ["paper_4_2_1.yaml", "paper_4_2_2.yaml"])
-def test_paper_snapshots_equal_the_reference(name: str) -> None:
+def test_paper_snapshots_equal_the_reference(name: str, allocator: str) -> None:
     sc = load_scenario(config_path(name))
+    sc = replace(sc, params=replace(sc.params, allocator=allocator))
     fleet = build_fleet(sc, fault_at=FAULT_AT)
     fleet.run(until=20.0)
     assert finals(fleet) == dict(replan(sc).final_task)
