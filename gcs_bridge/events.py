@@ -251,9 +251,25 @@ class MockReady(Event):
 
 @dataclass(frozen=True, kw_only=True)
 class BridgesReady(Event):
-    """A bridge process has every agent's link and mesh identity."""
+    """A bridge process has every agent's MAVLink link and mesh identity: it
+    listens on both. A launcher may start what depends on it now."""
 
-    name = "bridge_ready"
+    name = "ready"
+    agents: tuple[int, ...] = ()
+    mavlink: tuple[str, ...] = ()  # each agent's connection string
+    zid: str = ""  # the process's Zenoh id
+    zenoh_listen: tuple[str, ...] = ()  # as configured (port 0: an ephemeral port)
+    zenoh_connect: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True, kw_only=True)
+class ZenohLinks(Event):
+    """The Zenoh links of a bridge process changed: which peers it reaches
+    directly, each as (peer Zenoh id, local locator, remote locator)."""
+
+    name = "zenoh_links"
+    zid: str
+    links: tuple[tuple[str, str, str], ...]
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -18,6 +18,7 @@ bridge processes) share the session and the event loop through the same code.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 import logging
 import time
 from collections.abc import Callable, Sequence
@@ -26,11 +27,12 @@ from dataclasses import dataclass
 import numpy as np
 
 from gcs_bridge.agent.config import BridgeConfig
+from gcs_bridge.agent.controller import Flight
 from gcs_bridge.agent.core import Agent
-from gcs_bridge.events import Event
+from gcs_bridge.events import BridgesReady, Event, ZenohLinks
 from gcs_bridge.mavlink.link import MavlinkAdapter
 from gcs_bridge.mesh.app import AppRunner, Outgoing
-from gcs_bridge.mesh.zenoh_adapter import AsyncMesh, MeshAgent
+from gcs_bridge.mesh.zenoh_adapter import AsyncMesh, MeshAgent, ZenohLink
 from planners.estimation import path_estimator
 from planners.exact import warm_up
 from planners.model import Point, Scenario
@@ -62,9 +64,10 @@ class _Bridge:
     """One agent on its link and its mesh identity, inside the event loop."""
 
     def __init__(
-        self, agent: Agent, link: MavlinkAdapter, mesh: MeshAgent, status: StatusSink
+        self, agent: Agent, link: MavlinkAdapter, mesh: MeshAgent, status: StatusSink,
+        connection: str,
     ) -> None:
-        self.agent, self.link, self.status = agent, link, status
+        self.agent, self.link, self.status, self.connection = agent, link, status, connection
         self.runner = AppRunner(mesh, agent, after=self._after)
         self._loop = asyncio.get_running_loop()
         self._fd = link.fileno()
@@ -105,6 +108,35 @@ def _position(agent: Agent) -> Callable[[float], Point]:
     return lambda _now: agent.position
 
 
+NO_VEHICLE_WARNING_S = 10.0
+WATCH_PERIOD_S = 1.0
+
+
+async def _watch(mesh: AsyncMesh, bridges: Sequence[_Bridge], status: StatusSink) -> None:
+    """Report the process's Zenoh links when they change, and say so once of a
+    vehicle never heard for a while (the bridge keeps waiting: a link that was
+    never up is not a fault, whatever the boot order)."""
+    links: list[ZenohLink] = []  # reported from the first link on
+    started = time.monotonic()
+    unheard = {b.agent.uav_id for b in bridges}
+    while True:
+        now = mesh.clock()
+        if (current := mesh.links()) != links:
+            links = current
+            status(bridges[0].agent.uav_id, ZenohLinks(
+                at=now, zid=mesh.zid, links=tuple((k.peer, k.src, k.dst) for k in links)
+            ))
+        for b in bridges:
+            if b.agent.uav_id in unheard and b.agent.controller.phase is not Flight.WAIT_LINK:
+                unheard.discard(b.agent.uav_id)
+            elif b.agent.uav_id in unheard and time.monotonic() - started > NO_VEHICLE_WARNING_S:
+                unheard.discard(b.agent.uav_id)
+                log.warning("U%d: no telemetry from the vehicle on %s after %.0f s; still "
+                            "waiting (is it running, and sending to this address?)",
+                            b.agent.uav_id, b.connection, NO_VEHICLE_WARNING_S)
+        await asyncio.sleep(WATCH_PERIOD_S)
+
+
 async def run_bridges(
     scenario: Scenario,
     specs: Sequence[AgentSpec],
@@ -113,11 +145,13 @@ async def run_bridges(
     stop: asyncio.Event,
     status: StatusSink,
     signing_key: bytes | None = None,
-    ready: Callable[[], None] | None = None,
+    ready: Callable[[BridgesReady], None] | None = None,
 ) -> None:
     """Run the agents until `stop` is set; always closes links and the session.
 
-    `ready` is called once every agent has its link and its mesh identity.
+    `ready` gets the `BridgesReady` event once every agent has its link and
+    its mesh identity; `status` also gets a `ZenohLinks` event (from the first
+    agent) whenever the session's links change.
     """
     clock = AgentClock()
     estimate = path_estimator(scenario, config.estimator)
@@ -139,11 +173,21 @@ async def run_bridges(
                 except BaseException:
                     link.close()
                     raise
-                bridges.append(_Bridge(agent, link, identity, status))
+                bridges.append(_Bridge(agent, link, identity, status, spec.mavlink))
                 bridges[-1].start()
             if ready is not None:
-                ready()
-            await stop.wait()
+                ready(BridgesReady(
+                    at=clock(), agents=tuple(s.uav_id for s in specs),
+                    mavlink=tuple(s.mavlink for s in specs), zid=mesh.zid,
+                    zenoh_listen=tuple(mesh.listen), zenoh_connect=tuple(mesh.connect),
+                ))
+            watch = asyncio.create_task(_watch(mesh, bridges, status))
+            try:
+                await stop.wait()
+            finally:
+                watch.cancel()
+                with contextlib.suppress(asyncio.CancelledError):
+                    await watch
         finally:
             for bridge in bridges:
                 bridge.close()

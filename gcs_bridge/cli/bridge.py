@@ -2,7 +2,11 @@
 
 One agent per process is the deployment on a companion computer; many agents
 per process (repeat `--agent ID=CONN`) share one Zenoh session and one event
-loop through the same code. Status events are printed as JSON lines on stdout.
+loop through the same code. Status events are printed as JSON lines on stdout,
+first `ready` (the MAVLink links and the Zenoh session are up: a launcher may
+start what depends on the bridge), then `zenoh_links` whenever the peers it
+reaches change. A vehicle not heard yet is waited for, whatever the boot
+order; after 10 s without it the bridge warns once and keeps waiting.
 SIGTERM stops it cleanly (exit 0: a service asked to stop), SIGINT too (exit
 130).
 """
@@ -13,7 +17,6 @@ import argparse
 import asyncio
 import json
 import signal
-import time
 
 from gcs_bridge.agent.config import BridgeConfig, mesh_section, scenario_radio
 from gcs_bridge.agent.host import AgentSpec, run_bridges
@@ -31,6 +34,7 @@ from gcs_bridge.keys import read_key
 from gcs_bridge.mavlink.codec import parse_signing_key
 from gcs_bridge.mavlink.link import LinkError
 from gcs_bridge.mesh.config import MeshConfigError
+from gcs_bridge.mesh.zenoh_adapter import ZenohConfigError
 from planners.paths import METHODS
 from planners.scenario import ScenarioError, load_scenario
 
@@ -65,19 +69,43 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="shared swarm key that authenticates every mesh message: hex digits or "
         "@file, at least 16 bytes",
     )
-    parser.add_argument(
-        "--zenoh-listen",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to listen on (default: an ephemeral loopback port)",
+    z = parser.add_argument_group(
+        "Zenoh", "how the bridge meets its peers; the options here win over --zenoh-config"
     )
-    parser.add_argument(
-        "--zenoh-connect",
-        action="append",
-        default=[],
-        metavar="ENDPOINT",
-        help="Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447",
+    z.add_argument(
+        "--zenoh-config", metavar="FILE",
+        help="Zenoh's own configuration file (JSON5, JSON or YAML, as zenohd takes), for "
+        "TLS, user/password authentication, the lease, and anything else",
+    )
+    z.add_argument(
+        "--zenoh-listen", action="append", default=[], metavar="ENDPOINT",
+        help="endpoint to listen on, repeatable, e.g. tcp/10.0.0.3:7447 (default: the "
+        "file's, else an ephemeral port on loopback when every --zenoh-connect is on "
+        "this host, on every interface otherwise)",
+    )
+    z.add_argument(
+        "--zenoh-connect", action="append", default=[], metavar="ENDPOINT",
+        help="endpoint to connect to, repeatable, e.g. tcp/10.0.0.1:7447 (default: the "
+        "file's, else none)",
+    )
+    z.add_argument(
+        "--zenoh-mode", choices=("peer", "client"), default=None,
+        help="peer (default): links to every peer it learns of; client: through the "
+        "router or peer it connects to",
+    )
+    z.add_argument(
+        "--zenoh-multicast", action=argparse.BooleanOptionalAction, default=None,
+        help="multicast scouting, which finds peers on the LAN with no address given "
+        "(default: off, or the file's)",
+    )
+    z.add_argument(
+        "--zenoh-gossip", action=argparse.BooleanOptionalAction, default=None,
+        help="gossip scouting, peers telling each other of the others (default: on)",
+    )
+    z.add_argument(
+        "--zenoh-block-on-congestion", action="store_true",
+        help="block instead of dropping a message when Zenoh's queue is full "
+        "(default: drop, as a radio would)",
     )
     parser.add_argument(
         "--radio-range",
@@ -137,8 +165,13 @@ def run(args: argparse.Namespace) -> int:
         radio = scenario_radio(
             scenario, range_m=args.radio_range, loss=args.radio_loss, delay_s=args.radio_delay
         )
+        zenoh = {"config_file": args.zenoh_config, "mode": args.zenoh_mode,
+                 "multicast_scouting": args.zenoh_multicast,
+                 "gossip_scouting": args.zenoh_gossip,
+                 "block_on_congestion": args.zenoh_block_on_congestion}
         section = mesh_section(
-            args.swarm, key, listen=args.zenoh_listen, connect=args.zenoh_connect, radio=radio
+            args.swarm, key, listen=args.zenoh_listen, connect=args.zenoh_connect, radio=radio,
+            zenoh={k: v for k, v in zenoh.items() if v is not None},
         )
         config = BridgeConfig.from_scenario(scenario, section, estimator=args.estimator)
     except (ScenarioError, ValueError, OSError) as exc:
@@ -161,17 +194,13 @@ def run(args: argparse.Namespace) -> int:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             loop.add_signal_handler(sig, on_signal, sig)
-        def ready() -> None:  # a launcher can start what comes next
-            agents = [s.uav_id for s in specs]
-            print(json.dumps({"t": round(time.time(), 3), "event": "ready", "agents": agents}),
-                  flush=True)
-
         await run_bridges(
-            scenario, specs, config, stop=stop, status=printer, signing_key=signing, ready=ready
+            scenario, specs, config, stop=stop, status=printer, signing_key=signing,
+            ready=lambda event: printer(specs[0].uav_id, event),
         )
 
     try:
         asyncio.run(main())
-    except (LinkError, MeshConfigError) as exc:
+    except (LinkError, MeshConfigError, ZenohConfigError) as exc:
         return fail(args, exc, EXIT_FAILED)
     return EXIT_INTERRUPTED if signal.SIGINT in got else EXIT_OK

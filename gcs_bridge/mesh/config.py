@@ -11,10 +11,13 @@
       peer_timeout_s: 3
       radio: {enabled: true, radius_m: 600, delay_s: 0.05, loss: 0.1}
       zenoh:
+        config_file: zenoh.json5     # Zenoh's own configuration; the keys here win over it
+        mode: peer                   # peer | client (through a Zenoh router)
         listen: [tcp/127.0.0.1:7447]
         connect: []
         key_prefix: uavr
         gossip_scouting: true
+        multicast_scouting: false
         lease_ms: 10000
         block_on_congestion: false   # true: puts block instead of dropping when queues fill
         connect_retry_ms: [200, 2000]
@@ -40,7 +43,7 @@ from gcs_bridge.keys import key_from_bytes
 from gcs_bridge.mesh.core import MeshConfig, RelayMode, RelayPolicy
 from gcs_bridge.mesh.envelope import DEFAULT_MAX_PAYLOAD, MeshError
 from gcs_bridge.mesh.radio import Radio, radio_from_config
-from gcs_bridge.mesh.zenoh_adapter import ZenohSettings
+from gcs_bridge.mesh.zenoh_adapter import ZenohConfigError, ZenohSettings
 
 
 class MeshConfigError(MeshError, ValueError):
@@ -64,7 +67,7 @@ _TOP = {
 }
 _ZENOH = {
     "listen", "connect", "key_prefix", "gossip_scouting", "lease_ms", "connect_retry_ms",
-    "usrpwd", "tls", "extra", "block_on_congestion",
+    "usrpwd", "tls", "extra", "block_on_congestion", "config_file", "mode", "multicast_scouting",
 }
 
 
@@ -147,12 +150,30 @@ def load_mesh_settings(
     prefix = z.get("key_prefix", "uavr")
     if not isinstance(prefix, str) or not prefix or "*" in prefix:
         raise fail("zenoh.key_prefix", "must be a non-empty string without '*'")
+    def flag(key: str) -> bool | None:
+        value = z.get(key)
+        if value is not None and not isinstance(value, bool):
+            raise fail(f"zenoh.{key}", f"must be true or false, got {value!r}")
+        return value
+
+    config_file = z.get("config_file")
+    if config_file is not None:
+        if not isinstance(config_file, str):
+            raise fail("zenoh.config_file", "must be a file name")
+        if base_dir is not None and not Path(config_file).is_absolute():
+            config_file = str(base_dir / config_file)
+    zenoh_mode = z.get("mode")
+    if zenoh_mode is not None and zenoh_mode not in ("peer", "client"):
+        raise fail("zenoh.mode", f"must be peer or client, got {zenoh_mode!r}")
     zenoh_settings = ZenohSettings(
         listen=str_list(z.get("listen", []), "zenoh.listen"),
         connect=str_list(z.get("connect", []), "zenoh.connect"),
         key_prefix=prefix,
-        gossip_scouting=bool(z.get("gossip_scouting", True)),
-        block_on_congestion=bool(z.get("block_on_congestion", False)),
+        mode=zenoh_mode,
+        gossip_scouting=flag("gossip_scouting"),
+        multicast_scouting=flag("multicast_scouting"),
+        config_file=config_file,
+        block_on_congestion=bool(flag("block_on_congestion")),
         lease_ms=lease,
         connect_retry_ms=(retry[0], retry[1]),
         usrpwd_user=usrpwd.get("user"),
@@ -161,6 +182,10 @@ def load_mesh_settings(
         tls=dict(mapping(z.get("tls", {}), "zenoh.tls")),
         extra=dict(mapping(z.get("extra", {}), "zenoh.extra")),
     )
+    try:
+        zenoh_settings.to_zenoh()  # Zenoh validates the file, the endpoints and the rest now
+    except ZenohConfigError as exc:
+        raise fail("zenoh", str(exc)) from None
     peer_timeout = number(section, "peer_timeout_s", 3.0, "peer_timeout_s")
     if not peer_timeout > 0:
         raise fail("peer_timeout_s", "must be > 0")

@@ -26,18 +26,23 @@ Security options (`ZenohSettings`) are passed through to Zenoh's config:
   `listen_private_key`, `listen_certificate`, `enable_mtls`);
 - anything else: `extra`, a mapping of config path to JSON value.
 Zenoh reports failed authentication as silence (no peers, no exception):
-check `AsyncMesh.peers()`.
+check `AsyncMesh.peers()`. A session still alone `NO_PEER_WARNING_S` after
+opening logs a warning naming its endpoints, and one that listens on loopback
+only while connecting to another host warns at once (other hosts could not
+open links to it).
 """
 
 from __future__ import annotations
 
 import asyncio
 import contextlib
+import ipaddress
 import json
 import logging
+import re
 import threading
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -50,19 +55,87 @@ from gcs_bridge.mesh.radio import OFF, Point, Radio
 log = logging.getLogger(__name__)
 
 
+class ZenohConfigError(ValueError):
+    """A Zenoh configuration file or setting Zenoh refuses; the message names it."""
+
+
+_PRISTINE = zenoh.Config()  # Zenoh's own defaults, to tell what a file changed
+
+
+def _zenoh_message(exc: Exception) -> str:
+    """Zenoh's error as one readable line: without the Rust source location it
+    appends ("at /root/.cargo/...rs:1484.") and the serde debug wrapping."""
+    text = re.sub(r"\s+at \S+\.rs:\d+\.?", "", str(exc)).strip()
+    m = re.search(r'msg: "(.*?)", location: Some\(Location \{ line: (\d+), column: (\d+)', text)
+    if m:
+        return f"line {m[2]}, column {m[3]}: {m[1]}"
+    m = re.search(r'msg: "(.*?)"', text)
+    return m[1] if m else " ".join(text.split())
+
+
+def _endpoints(value: Any, mode: str) -> list[str]:
+    """Endpoints from a Zenoh config value: a list, or a per-mode mapping."""
+    if isinstance(value, Mapping):
+        value = value.get(mode, [])
+    return [str(v) for v in value or []]
+
+
+def is_loopback(endpoint: str) -> bool:
+    """True for an endpoint only this host can reach (tcp/127.0.0.1:7447, tcp/[::1]:0)."""
+    address = endpoint.split("/", 1)[-1].split("?", 1)[0].split("#", 1)[0]
+    host = address.rsplit(":", 1)[0].strip("[]")
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # a host name: assume it is reachable from elsewhere
+
+
+def loopback_trap(listen: Sequence[str], connect: Sequence[str]) -> str | None:
+    """The warning for a session other hosts cannot reach, or None.
+
+    Listening on loopback only while connecting to another host, the session
+    links to that host, but no other host can open a link back, and gossip
+    scouting hands them loopback addresses: the mesh stays a star around the
+    hosts it connected to, silently (issue 15's U2 formed [2], not [2, 4, 7]).
+    """
+    if not connect or not all(map(is_loopback, listen)) or all(map(is_loopback, connect)):
+        return None
+    return (
+        f"Zenoh listens on loopback only ({', '.join(listen)}) but connects to "
+        f"{', '.join(connect)}: peers on other hosts cannot open links to this one, and "
+        "gossip scouting hands them loopback addresses; listen on an address they reach "
+        "(--zenoh-listen tcp/ADDR:PORT, or leave it out)"
+    )
+
+
 @dataclass(frozen=True)
 class ZenohSettings:
-    """How this process's session joins the swarm's Zenoh network."""
+    """How this process's session joins the swarm's Zenoh network.
 
-    # Empty `listen` means an ephemeral loopback port: the session still
-    # accepts the links gossip scouting opens to complete the mesh (a peer
-    # without a listener stays a leaf), and never listens beyond loopback.
+    `config_file` is Zenoh's own configuration (JSON5, JSON or YAML, as
+    `zenohd -c` takes). Precedence, highest first: the settings given here
+    (command line or `mesh.zenoh`), the file, the project's defaults (peer
+    mode, multicast scouting off, gossip scouting on, the listen endpoint
+    below, the connect retry), Zenoh's own defaults. A project default applies
+    only where the file left Zenoh's default.
+    """
+
+    # Empty `listen` means: an ephemeral loopback port when every connect
+    # endpoint is on this host (SITL: never listen beyond loopback), else
+    # Zenoh's peer default, every interface on an ephemeral port, so that the
+    # addresses gossip scouting hands out are reachable from other hosts.
     listen: tuple[str, ...] = ()  # e.g. ("tcp/127.0.0.1:7447",)
     connect: tuple[str, ...] = ()
     # Retry of `connect` endpoints not up yet: first period, max period (ms).
     connect_retry_ms: tuple[int, int] = (200, 2000)
     key_prefix: str = "uavr"
-    gossip_scouting: bool = True
+    mode: str | None = None  # "peer" (default) or "client" (through a router)
+    gossip_scouting: bool | None = None  # default on
+    # Off by default: SITL must not meet other people's bridges on the LAN.
+    multicast_scouting: bool | None = None
+    config_file: str | None = None
     usrpwd_user: str | None = None
     usrpwd_password: str | None = None
     usrpwd_dictionary: str | None = None
@@ -75,18 +148,25 @@ class ZenohSettings:
     block_on_congestion: bool = False
 
     def to_zenoh(self) -> zenoh.Config:
-        cfg = zenoh.Config()
-        settings: dict[str, Any] = {
-            "mode": "peer",
-            "scouting/multicast/enabled": False,
-            "scouting/gossip/enabled": self.gossip_scouting,
-            "listen/endpoints": list(self.listen) or ["tcp/127.0.0.1:0"],
-            "connect/endpoints": list(self.connect),
-            "connect/retry": {
-                "period_init_ms": self.connect_retry_ms[0],
-                "period_max_ms": self.connect_retry_ms[1],
-                "period_increase_factor": 2,
-            },
+        """The session's configuration; raises ZenohConfigError naming the file or key."""
+        try:
+            cfg = zenoh.Config.from_file(self.config_file) if self.config_file else zenoh.Config()
+        except zenoh.ZError as exc:
+            raise ZenohConfigError(f"{self.config_file}: {_zenoh_message(exc)}") from None
+        given: dict[str, Any] = {}  # over the file
+        defaults: dict[str, Any] = {}  # under the file
+        for path, value, default in (
+            ("mode", self.mode, "peer"),
+            ("scouting/gossip/enabled", self.gossip_scouting, True),
+            ("scouting/multicast/enabled", self.multicast_scouting, False),
+        ):
+            (given if value is not None else defaults)[path] = default if value is None else value
+        if self.connect:
+            given["connect/endpoints"] = list(self.connect)
+        defaults["connect/retry"] = {
+            "period_init_ms": self.connect_retry_ms[0],
+            "period_max_ms": self.connect_retry_ms[1],
+            "period_increase_factor": 2,
         }
         if self.usrpwd_user is not None or self.usrpwd_dictionary is not None:
             auth: dict[str, str] = {}
@@ -95,15 +175,70 @@ class ZenohSettings:
                 auth["password"] = self.usrpwd_password or ""
             if self.usrpwd_dictionary is not None:
                 auth["dictionary_file"] = self.usrpwd_dictionary
-            settings["transport/auth/usrpwd"] = auth
+            given["transport/auth/usrpwd"] = auth
         if self.tls:
-            settings["transport/link/tls"] = dict(self.tls)
+            given["transport/link/tls"] = dict(self.tls)
         if self.lease_ms is not None:
-            settings["transport/link/tx/lease"] = self.lease_ms
-        settings.update(self.extra)
-        for path, value in settings.items():
-            cfg.insert_json5(path, json.dumps(value))
+            given["transport/link/tx/lease"] = self.lease_ms
+        given.update(self.extra)
+        self._insert(cfg, {k: v for k, v in defaults.items() if _unchanged(cfg, k)})
+        self._insert(cfg, given)
+        mode = json.loads(cfg.get_json("mode") or '"peer"')
+        if self.listen:
+            self._insert(cfg, {"listen/endpoints": list(self.listen)})
+        elif _unchanged(cfg, "listen/endpoints"):
+            connect = _endpoints(json.loads(cfg.get_json("connect/endpoints")), mode)
+            if all(is_loopback(e) for e in connect):
+                self._insert(cfg, {"listen/endpoints": ["tcp/127.0.0.1:0"]})
+        if mode not in ("peer", "client"):
+            raise ZenohConfigError(f"{self._where('mode')}: must be peer or client, got {mode!r}")
+        if mode == "client" and not self.endpoints(cfg)[1] and not json.loads(
+            cfg.get_json("scouting/multicast/enabled")
+        ):
+            raise ZenohConfigError(
+                f"{self._where('mode')}: a client needs a connect endpoint (its router or a "
+                "peer) or multicast scouting"
+            )
         return cfg
+
+    def endpoints(self, cfg: zenoh.Config) -> tuple[list[str], list[str]]:
+        """The (listen, connect) endpoints `cfg` ends with, for this mode."""
+        mode = json.loads(cfg.get_json("mode") or '"peer"')
+        listen = json.loads(cfg.get_json("listen/endpoints"))
+        if listen is None or (isinstance(listen, Mapping) and mode not in listen):
+            listen = json.loads(_PRISTINE.get_json("listen/endpoints"))
+        return (_endpoints(listen, mode),
+                _endpoints(json.loads(cfg.get_json("connect/endpoints")), mode))
+
+    def _where(self, key: str) -> str:
+        return f"{self.config_file}: {key}" if self.config_file else f"zenoh {key}"
+
+    def _insert(self, cfg: zenoh.Config, settings: Mapping[str, Any]) -> None:
+        for path, value in settings.items():
+            try:
+                cfg.insert_json5(path, json.dumps(value))
+            except zenoh.ZError as exc:
+                raise ZenohConfigError(f"zenoh {path}: {_zenoh_message(exc)}") from None
+
+
+def _unchanged(cfg: zenoh.Config, path: str) -> bool:
+    """True when `cfg` holds Zenoh's own default at `path` (a file did not set it)."""
+    try:
+        return bool(cfg.get_json(path) == _PRISTINE.get_json(path))
+    except zenoh.ZError:
+        return True
+
+
+@dataclass(frozen=True, order=True)
+class ZenohLink:
+    """One open Zenoh link: the peer's Zenoh id and the link's two locators."""
+
+    peer: str
+    src: str
+    dst: str
+
+
+NO_PEER_WARNING_S = 10.0  # a bridge alone this long after opening says so
 
 
 class MeshAgent:
@@ -201,6 +336,10 @@ class AsyncMesh:
         self._inbox_lock = threading.Lock()
         self._drain_armed = False
         self._congestion: Any = None
+        self.zid = ""
+        self.listen: list[str] = []  # the endpoints the session was configured with
+        self.connect: list[str] = []
+        self._opened_at = 0.0
 
     async def __aenter__(self) -> AsyncMesh:
         await self.open()
@@ -217,8 +356,17 @@ class AsyncMesh:
             else zenoh.CongestionControl.DROP
         )
         cfg = self.settings.to_zenoh()
+        self.listen, self.connect = self.settings.endpoints(cfg)
+        if (trap := loopback_trap(self.listen, self.connect)) is not None:
+            log.warning("%s", trap)
         # zenoh.open blocks while it binds and connects: keep the loop free.
-        self._session = await asyncio.to_thread(zenoh.open, cfg)
+        try:
+            self._session = await asyncio.to_thread(zenoh.open, cfg)
+        except zenoh.ZError as exc:
+            message = _zenoh_message(exc)
+            raise ZenohConfigError(f"cannot open the Zenoh session: {message}") from None
+        self.zid = str(self._session.info.zid())
+        self._opened_at = time.monotonic()
         try:
             self._subs.append(
                 self._session.declare_subscriber(
@@ -259,6 +407,14 @@ class AsyncMesh:
         if self._session is None:
             return []
         return [str(z) for z in self._session.info.peers_zid()]
+
+    def links(self) -> list[ZenohLink]:
+        """This session's open links, sorted (which peers it reaches directly)."""
+        if self._session is None:
+            return []
+        return sorted(
+            ZenohLink(str(k.zid), str(k.src), str(k.dst)) for k in self._session.info.links()
+        )
 
     def add_agent(
         self,
@@ -350,8 +506,20 @@ class AsyncMesh:
             agent._peer_events(agent.monitor.token(peer, present, now))
 
     async def _poll_peers(self) -> None:
+        alone = True
         while True:
             await asyncio.sleep(self.peer_timeout_s / 4)
+            if alone and self._session is not None and self.peers():
+                alone = False
+            elif alone and time.monotonic() - self._opened_at > NO_PEER_WARNING_S:
+                alone = False  # said once
+                log.warning(
+                    "no Zenoh peer after %.0f s (listening on %s, connecting to %s): check "
+                    "that the peers run, the addresses and ports, the firewall, and that "
+                    "every peer has the same TLS and user/password settings",
+                    NO_PEER_WARNING_S, ", ".join(self.listen) or "-",
+                    ", ".join(self.connect) or "- (scouting only)",
+                )
             now = self.clock()
             for agent in self.agents.values():
                 agent._peer_events(agent.monitor.poll(now))

@@ -261,12 +261,35 @@ def build_report(
             }
             for d in state.disruptions
         ],
+        "zenoh": zenoh_links(state),
         "wall_s": round(wall_s, 2),
         "speedup": state.speedup,
         "errors": state.errors,
         "warnings": state.warnings,
         "files": files,
     }
+
+
+def zenoh_links(state: RunState) -> list[dict[str, Any]]:
+    """Each bridge process: its agents, its host (--netns), its endpoints, and
+    the bridge processes it holds a Zenoh link to (by their agents), as last seen."""
+    agents_of = {zid: list(b.agents) for zid, b in state.bridges.items()}
+    out = []
+    for zid, b in sorted(state.bridges.items(), key=lambda kv: kv[1].agents):
+        links = state.zenoh_links.get(zid, ())
+        peers = sorted({a for peer, _, _ in links for a in agents_of.get(peer, [])})
+        others = sorted(a for z, ags in agents_of.items() if z != zid for a in ags)
+        out.append({
+            "zid": zid,
+            "agents": list(b.agents),
+            "host": state.hosts.get(b.agents[0]) if b.agents else None,
+            "listen": list(b.zenoh_listen),
+            "connect": list(b.zenoh_connect),
+            "links": [{"peer_agents": agents_of.get(peer, []), "local": src, "remote": dst}
+                      for peer, src, dst in links],
+            "reaches_all": peers == others,  # a direct link to every other bridge process
+        })
+    return out
 
 
 def _write_missions(sc: Scenario, state: RunState, out: Path) -> dict[str, str]:

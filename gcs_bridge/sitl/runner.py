@@ -142,7 +142,7 @@ def bridge_main(
             stop=stop,
             status=lambda uid, ev: events.put((uid, ev)),
             signing_key=signing_key,
-            ready=lambda: events.put((0, BridgesReady(at=time.time()))),
+            ready=lambda event: events.put((0, event)),
         )
 
     try:
@@ -359,10 +359,8 @@ def closed_loop(
             if not got and (time.time() - wall0 > 120 or any(not p.is_alive() for p in bridges)):
                 raise _Ended("bridges_did_not_start")
             for uid, event in got:
-                if isinstance(event, BridgesReady):
-                    ready += 1
-                else:
-                    take(uid, event)
+                ready += isinstance(event, BridgesReady)
+                take(uid, event)
         mock.start()
         while True:
             for uid, event in inbox.get(timeout=0.2):

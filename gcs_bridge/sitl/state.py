@@ -18,6 +18,7 @@ from gcs_bridge.events import (
     AllocationAgreed,
     Assessed,
     BridgeCrashed,
+    BridgesReady,
     Event,
     ExitAcked,
     Exited,
@@ -31,6 +32,7 @@ from gcs_bridge.events import (
     TaskAssigned,
     Telemetry,
     UploadFailed,
+    ZenohLinks,
 )
 from gcs_bridge.replan.messages import Inputs, Sid
 
@@ -111,6 +113,10 @@ class RunState:
     # the evaluation positions of the snapshot for UAVs outside any subsystem
     epoch_positions: dict[int, tuple[float, float]] = field(default_factory=dict)
     circles: dict[int, list[int]] = field(default_factory=dict)  # centre -> its request's circle
+    # bridge processes by Zenoh id: how each came up, the links it holds now
+    bridges: dict[str, BridgesReady] = field(default_factory=dict)
+    zenoh_links: dict[str, tuple[tuple[str, str, str], ...]] = field(default_factory=dict)
+    hosts: dict[int, str] = field(default_factory=dict)  # UAV -> its bridge's host (--netns)
 
     def sim_time(self, wall: float) -> float:
         return 0.0 if self.start_wall is None else (wall - self.start_wall) * self.speedup
@@ -130,6 +136,12 @@ class RunState:
                 return
             case BridgeCrashed():
                 self.errors.append(event.error)
+                return
+            case BridgesReady():
+                self.bridges[event.zid] = event
+                return
+            case ZenohLinks():
+                self.zenoh_links[event.zid] = event.links
                 return
             case LogLine():
                 if event.level >= logging.WARNING:

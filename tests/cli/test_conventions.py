@@ -154,3 +154,14 @@ def test_sigint_exits_130(argv: list[str]) -> None:
             p.wait(10)
     assert p.returncode == 130, err
     assert "Traceback" not in err
+
+
+def test_a_bad_zenoh_config_file_is_one_line_naming_it(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "zenoh.json5"
+    bad.write_text("{ mode: 'peer', listen: {endpoints: ['nonsense']} }", encoding="utf-8")
+    code, out, err = run(["bridge", *CASES["bridge"][0], "--agent", "1=udpin:127.0.0.1:0",
+                          "--zenoh-config", str(bad)], capsys)
+    assert code == 2 and out == "" and "Traceback" not in err
+    assert err.count("\n") == 1 and f"{bad}: line 1" in err and "nonsense" in err

@@ -4,6 +4,7 @@ user/password authentication, liveliness of a killed process, outsiders."""
 from __future__ import annotations
 
 import asyncio
+import json
 import math
 import multiprocessing as mp
 import os
@@ -264,3 +265,70 @@ def test_tls_endpoints(tmp_path: Path) -> None:
     tls = _make_certs(tmp_path)
     wrong = {"root_ca_certificate": tls["listen_certificate"]}  # not the CA
     assert asyncio.run(_tls_exchange(tls, wrong)) == (1, 0)
+
+
+async def _through_config_files(tmp_path: Path, tls: dict[str, str]) -> None:
+    """TLS and user/password set only in Zenoh's own configuration files."""
+    (tmp_path / "users.txt").write_text("alice:secret\nbob:hunter2\n")
+    port = free_port()
+
+    def config(name: str, user: str, password: str, **endpoints: list[str]) -> ZenohSettings:
+        body = {
+            **{k: {"endpoints": v} for k, v in endpoints.items()},
+            "transport": {
+                "link": {"tls": tls},
+                "auth": {"usrpwd": {"user": user, "password": password,
+                                    "dictionary_file": str(tmp_path / "users.txt")}},
+            },
+        }
+        path = tmp_path / f"{name}.json5"
+        path.write_text("// Zenoh's own format\n" + json.dumps(body, indent=2))
+        return ZenohSettings(config_file=str(path))
+
+    hub = config("a", "alice", "secret", listen=[f"tls/127.0.0.1:{port}"])
+    good = config("b", "bob", "hunter2", connect=[f"tls/127.0.0.1:{port}"],
+                  listen=[f"tls/127.0.0.1:{free_port()}"])
+    bad = config("c", "bob", "wrong", connect=[f"tls/127.0.0.1:{port}"])
+    cfg = MeshConfig(swarm="files", key=KEY)
+    async with AsyncMesh(cfg, hub) as ma, AsyncMesh(cfg, good) as mb, AsyncMesh(cfg, bad) as mc:
+        t_end = time.monotonic() + 10
+        while not (ma.peers() and mb.peers()) and time.monotonic() < t_end:
+            await asyncio.sleep(0.05)
+        await asyncio.sleep(0.5)
+        assert mb.listen[0].startswith("tls/") and mb.connect == [f"tls/127.0.0.1:{port}"]
+        # the link report names the peer and the TLS locators
+        assert [k.peer for k in ma.links()] == [mb.zid]
+        assert all(k.src.startswith("tls/") and k.dst.startswith("tls/") for k in ma.links())
+        agent_a = ma.add_agent(1, lambda _t: (0.0, 0.0))
+        agent_b = mb.add_agent(2, lambda _t: (0.0, 0.0))
+        agent_c = mc.add_agent(3, lambda _t: (0.0, 0.0))
+        agent_a.send("hello", b"tls and password from files")
+        got = await asyncio.wait_for(agent_b.recv(), 10)
+        assert got.payload == b"tls and password from files"
+        await asyncio.sleep(0.3)
+        assert agent_c.deliveries.empty() and mc.peers() == []
+
+
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl CLI")
+def test_tls_and_password_through_a_zenoh_config_file(tmp_path: Path) -> None:
+    asyncio.run(_through_config_files(tmp_path, _make_certs(tmp_path)))
+
+
+def test_a_session_alone_says_so(
+    monkeypatch: pytest.MonkeyPatch, caplog: pytest.LogCaptureFixture
+) -> None:
+    """A bridge that finds no peer warns once, naming its endpoints."""
+    import gcs_bridge.mesh.zenoh_adapter as adapter
+
+    monkeypatch.setattr(adapter, "NO_PEER_WARNING_S", 0.2)
+    port = free_port()  # nobody listens there
+
+    async def alone() -> None:
+        settings = ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",))
+        async with AsyncMesh(MeshConfig(swarm="alone", key=KEY), settings, peer_timeout_s=0.2):
+            await asyncio.sleep(1.0)
+
+    with caplog.at_level("WARNING", logger="gcs_bridge.mesh.zenoh_adapter"):
+        asyncio.run(asyncio.wait_for(alone(), 30))
+    said = [r.getMessage() for r in caplog.records if "no Zenoh peer" in r.getMessage()]
+    assert len(said) == 1 and f"tcp/127.0.0.1:{port}" in said[0]

@@ -36,13 +36,19 @@ def test_bridge_flies_the_initial_mission_of_a_mock_vehicle() -> None:
                      "--swarm-key", "00" * 32)
         assert bridge.stdout is not None
         seen: list[str] = []
+        ready: dict[str, object] = {}
         deadline = time.monotonic() + 60
         while "started" not in seen and time.monotonic() < deadline:
             line = bridge.stdout.readline()
             if not line:
                 break
-            seen.append(json.loads(line)["event"])
+            event = json.loads(line)
+            seen.append(event["event"])
+            ready = ready or event
         assert seen[:4] == ["ready", "link_up", "mission_acked", "started"], seen
+        # what a launcher needs: the agents, their MAVLink links, the Zenoh session
+        assert ready["agents"] == [1] and ready["mavlink"] == [conn]
+        assert len(str(ready["zid"])) >= 16 and ready["zenoh_listen"] == ["tcp/127.0.0.1:0"]
     finally:
         for p in (bridge, mock):
             if p is not None and p.poll() is None:
