@@ -2,13 +2,20 @@
 
 Port layout (PX4 SITL convention): the vehicle with UAV id I has MAVLink system
 id I and sends its telemetry to the ground station at UDP
-`host:(base_port + I)`, base_port 14540 by default, so a ground station listens
-with `udpin:127.0.0.1:<base_port + I>` (pymavlink; MAVSDK writes
-`udpin://127.0.0.1:<port>`). PX4 SITL instance i has system id 1 + i and sends
-its API link to 14540 + i: the same numbers for I = i + 1. The vehicle's own
-socket is bound to `host:(local_base_port + I)` when `local_base_port` is given
-(PX4 uses 14580), else to a free port. Like PX4, the vehicle answers whichever
-address last talked to it, so a GCS may also connect out to the vehicle's port.
+`gcs_host:(base_port + I)`, base_port 14540 by default, so a ground station on
+that address listens with `udpin:<gcs_host>:<base_port + I>` (pymavlink; MAVSDK
+writes `udpin://<gcs_host>:<port>`). PX4 SITL instance i has system id 1 + i and
+sends its API link to 14540 + i: the same numbers for I = i + 1.
+
+Addresses: every vehicle socket is bound to `host` (default 127.0.0.1; may be a
+wildcard such as 0.0.0.0 to be reachable from other machines), on port
+`local_base_port + I` when that is given (PX4 uses 14580), else on a free port.
+Telemetry goes to `gcs_host` (default: `host`, or its loopback when `host` is
+a wildcard, since a wildcard is no destination); `gcs` overrides address and
+port per vehicle, so vehicles can report to ground stations or bridges on
+different machines. Like PX4, the vehicle answers whichever address last sent
+it a valid message, so a GCS may also connect out to the vehicle's own port
+(`EndpointInfo.connect_out`).
 
 Time: a `SimClock` maps the event loop's monotonic time to simulated seconds
 with a speed-up factor; each vehicle core is driven on simulated time and its
@@ -23,11 +30,12 @@ as 8 big-endian bytes of microseconds since the Unix epoch (wall time at start
 from __future__ import annotations
 
 import asyncio
+import ipaddress
 import logging
 import math
 import struct
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import IO, cast
@@ -37,6 +45,9 @@ from sitl_mock.core import VehicleConfig, VehicleCore
 logger = logging.getLogger(__name__)
 
 DEFAULT_BASE_PORT = 14540
+# A socket bound to a wildcard is reachable on every local address; sending to the
+# wildcard is not portable, so the default destination is the loopback of its family.
+WILDCARD_LOOPBACK = {"": "127.0.0.1", "0.0.0.0": "127.0.0.1", "::": "::1"}
 SIGNING_EPOCH = 1420070400  # MAVLink 2 signing timestamps count from 2015-01-01
 
 
@@ -64,16 +75,78 @@ class SimClock:
 
 @dataclass(frozen=True)
 class EndpointInfo:
+    """Where one vehicle sends (the GCS side) and where it is bound (the vehicle side)."""
+
     uav_id: int
     sysid: int
+    gcs_host: str  # the vehicle sends its telemetry to gcs_host:gcs_port
     gcs_port: int
+    bind_host: str  # the vehicle's socket is bound to bind_host:local_port (may be 0.0.0.0)
     local_port: int
-    host: str
 
     @property
     def connect(self) -> str:
-        """The pymavlink connection string a ground station uses for this vehicle."""
-        return f"udpin:{self.host}:{self.gcs_port}"
+        """pymavlink string for a GCS that listens where this vehicle sends.
+
+        A GCS on another machine binds its own address, which is `gcs_host`.
+        """
+        return f"udpin:{self.gcs_host}:{self.gcs_port}"
+
+    @property
+    def connect_out(self) -> str:
+        """pymavlink string for a GCS that connects out to this vehicle's own port.
+
+        A wildcard bind address is replaced by its loopback when the GCS is on this
+        machine (a loopback `gcs_host`); for a remote GCS it stays in the string, and
+        the GCS must use the address at which it reaches the vehicle's machine.
+        """
+        host = self.bind_host
+        if host in WILDCARD_LOOPBACK and _is_loopback(self.gcs_host):
+            host = WILDCARD_LOOPBACK[host]
+        return f"udpout:{host}:{self.local_port}"
+
+
+def _ip_version(addr: str) -> int | None:
+    try:
+        return ipaddress.ip_address(addr).version
+    except ValueError:
+        return None  # a host name: the resolver decides the family
+
+
+def _is_loopback(addr: str) -> bool:
+    try:
+        return ipaddress.ip_address(addr).is_loopback
+    except ValueError:
+        return addr == "localhost"
+
+
+def gcs_targets(
+    ids: Sequence[int], *, base_port: int, host: str, gcs_host: str | None,
+    gcs: Mapping[int, tuple[str, int | None]] | None,
+) -> dict[int, tuple[str, int]]:
+    """(address, port) each vehicle sends to; ValueError for an impossible one."""
+    default = gcs_host if gcs_host is not None else WILDCARD_LOOPBACK.get(host, host)
+    overrides = dict(gcs or {})
+    unknown = sorted(set(overrides) - set(ids))
+    if unknown:
+        raise ValueError(f"gcs: no vehicle with UAV id {', '.join(map(str, unknown))} "
+                         f"(the fleet has {', '.join(map(str, sorted(ids)))})")
+    out: dict[int, tuple[str, int]] = {}
+    for i in ids:
+        addr, port = overrides.get(i, (default, None))
+        port = base_port + i if port is None else port
+        if addr in WILDCARD_LOOPBACK:
+            raise ValueError(f"UAV {i}: cannot send to {addr!r}: give the ground station's "
+                             "address")
+        if not 1 <= port <= 65535:
+            raise ValueError(f"UAV {i}: GCS port {port} is not in 1-65535")
+        bind_v, dest_v = _ip_version(host), _ip_version(addr)
+        if bind_v and dest_v and bind_v != dest_v:
+            # sendto fails on every datagram (counted, not raised): refuse it up front
+            raise ValueError(f"UAV {i}: a socket bound to {host} (IPv{bind_v}) cannot send to "
+                             f"{addr} (IPv{dest_v})")
+        out[i] = (addr, port)
+    return out
 
 
 class VehicleEndpoint(asyncio.DatagramProtocol):
@@ -181,9 +254,15 @@ class Fleet:
         base_port: int = DEFAULT_BASE_PORT,
         local_base_port: int | None = None,
         host: str = "127.0.0.1",
+        gcs_host: str | None = None,
+        gcs: Mapping[int, tuple[str, int | None]] | None = None,
         speedup: float = 1.0,
         tlog_dir: Path | None = None,
     ) -> Fleet:
+        """Bind one socket per vehicle on `host`; vehicle I sends to `gcs[I]` (address,
+        port or None = base_port + I), else to `gcs_host:(base_port + I)` (see the module
+        docstring for the defaults). ValueError for duplicate ids, ids in `gcs` that are
+        not in `configs`, and destinations no datagram can reach."""
         loop = asyncio.get_running_loop()
         clock = SimClock(speedup, loop.time)
         epoch_us = int(time.time() * 1e6)
@@ -192,6 +271,7 @@ class Fleet:
         ids = [c.uav_id for c in configs]
         if len(set(ids)) != len(ids):
             raise ValueError(f"duplicate UAV ids {sorted(ids)}: each needs its own system id")
+        targets = gcs_targets(ids, base_port=base_port, host=host, gcs_host=gcs_host, gcs=gcs)
         if tlog_dir is not None:
             tlog_dir.mkdir(parents=True, exist_ok=True)
         try:
@@ -204,7 +284,7 @@ class Fleet:
                 tlog = None
                 if tlog_dir is not None:
                     tlog = (tlog_dir / f"vehicle_{cfg.uav_id}.tlog").open("wb")
-                remote = (host, base_port + cfg.uav_id)
+                remote = targets[cfg.uav_id]
                 local = 0 if local_base_port is None else local_base_port + cfg.uav_id
                 ep = VehicleEndpoint(core, clock, remote, tlog, epoch_us)
                 try:
@@ -216,13 +296,15 @@ class Fleet:
                     raise
                 endpoints.append(ep)
                 port = transport.get_extra_info("sockname")[1]
-                infos.append(EndpointInfo(cfg.uav_id, cfg.uav_id, remote[1], port, host))
+                infos.append(EndpointInfo(cfg.uav_id, cfg.uav_id, remote[0], remote[1], host, port))
         except BaseException:
             for ep in endpoints:
                 ep.close()
             raise
-        logger.info("%d mock vehicles up, GCS ports %d..%d", len(infos), base_port + min(ids),
-                    base_port + max(ids))
+        logger.info("%d mock vehicles up, bound to %s", len(infos), host)
+        for info in infos:
+            logger.debug("uav %d: sends to %s:%d, bound to %s:%d", info.uav_id, info.gcs_host,
+                         info.gcs_port, info.bind_host, info.local_port)
         return cls(endpoints, infos, clock)
 
     def core(self, uav_id: int) -> VehicleCore:

@@ -4,12 +4,22 @@ Vehicles come from the scenario (its `starts` launch points, else the UAV
 positions, on its local plane through its origin; cruise speed and take-off
 altitude from its `sitl` section, as `uav-replan sitl` uses them; faults
 applied at their `at_s` in simulated time) or, without one, from
-`--count N` (on a line along x, `--spacing` metres apart). Each vehicle I has
-system id I and talks to the ground station at udp host:(base_port + I), PX4
-SITL style; the printed connection string is what pymavlink (MAVProxy
-`--master`) takes; MAVSDK writes the same as `udpin://host:port`.
+`--count N` (on a line along x, `--spacing` metres apart).
 
-With `--json` one line is printed: {"vehicles": [{"id", "sysid", "connect"}]}.
+Addresses, PX4 SITL style: each vehicle I has system id I, binds its socket
+to `--host` (default 127.0.0.1; 0.0.0.0 to be reachable from other machines)
+and sends its telemetry to UDP `--gcs-host`:(base_port + I) (default: --host,
+127.0.0.1 when that is 0.0.0.0); `--gcs I=HOST[:PORT]` sends vehicle I
+elsewhere (PORT default base_port + I), e.g. to the bridge for UAV I on its
+own machine. Per vehicle it prints `connect`, the pymavlink (MAVProxy
+`--master`) string for a GCS listening where the vehicle sends (MAVSDK writes
+`udpin://host:port`), and `connect_out`, for a GCS that connects out to the
+vehicle's own port instead (the vehicle answers whoever last talked to it);
+with a 0.0.0.0 bind and a remote GCS, `connect_out` keeps 0.0.0.0: use the
+address at which the GCS reaches this machine.
+
+With `--json` one line is printed: {"vehicles": [{"id", "sysid", "connect",
+"connect_out", "bind": {"host", "port"}, "gcs": {"host", "port"}}]}.
 SIGTERM stops it cleanly (exit 0, a service asked to stop); SIGINT too, with
 exit 130 (interrupted), as every long-running command.
 """
@@ -19,6 +29,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import contextlib
+import ipaddress
 import json
 import signal
 from pathlib import Path
@@ -35,7 +46,12 @@ from gcs_bridge.cli.common import (
 )
 from gcs_bridge.mavlink.codec import parse_signing_key
 from planners.scenario import ScenarioError, load_scenario
-from sitl_mock.adapter import DEFAULT_BASE_PORT, Fleet, signing_timestamp_now
+from sitl_mock.adapter import (
+    DEFAULT_BASE_PORT,
+    WILDCARD_LOOPBACK,
+    Fleet,
+    signing_timestamp_now,
+)
 from sitl_mock.core import VehicleConfig, scenario_vehicles
 from sitl_mock.vehicle import VehicleParams
 
@@ -56,15 +72,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--base-port", type=port, default=DEFAULT_BASE_PORT,
-        help="vehicle I sends to UDP base+I (default %(default)s, PX4 SITL)",
+        help="vehicle I sends to UDP port base+I of --gcs-host (default %(default)s, PX4 SITL)",
     )
     parser.add_argument(
         "--local-base-port", type=port, default=None,
         help="bind vehicle I to UDP base+I (PX4: 14580; default: a free port each)",
     )
     parser.add_argument(
-        "--host", default="127.0.0.1",
-        help="address to bind and send to (default %(default)s)",
+        "--host", default="127.0.0.1", metavar="ADDR",
+        help="address the vehicles bind to (default %(default)s; 0.0.0.0: every interface)",
+    )
+    parser.add_argument(
+        "--gcs-host", type=gcs_address, default=None, metavar="ADDR",
+        help="IPv4 address every vehicle sends its telemetry to, at port base+ID "
+        "(default: --host, 127.0.0.1 if that is 0.0.0.0)",
+    )
+    parser.add_argument(
+        "--gcs", type=gcs_target, action="append", default=[], metavar="ID=HOST[:PORT]",
+        help="send vehicle ID to HOST:PORT instead (PORT default base+ID); repeatable",
     )
     parser.add_argument(
         "--speedup", type=positive, default=1.0,
@@ -94,6 +119,50 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON line of vehicles")
 
 
+def gcs_address(text: str) -> str:
+    """An argparse type: an IPv4 address a datagram can go to (pymavlink strings are IPv4)."""
+    try:
+        addr = ipaddress.IPv4Address(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be an IPv4 address, got {text!r}") from None
+    if addr.is_unspecified:
+        raise argparse.ArgumentTypeError(f"must be a ground station's address, got {text!r}")
+    return str(addr)
+
+
+def gcs_target(text: str) -> tuple[int, tuple[str, int | None]]:
+    """An argparse type: `ID=HOST[:PORT]` as (ID, (HOST, PORT or None = base+ID))."""
+    ident, eq, rest = text.partition("=")
+    host, colon, port_text = rest.partition(":")
+    if not (eq and ident.isascii() and ident.isdigit()) or (colon and not port_text):
+        raise argparse.ArgumentTypeError(f"must be ID=HOST[:PORT], got {text!r}")
+    try:
+        addr = gcs_address(host)
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"HOST {exc}") from None
+    try:
+        to = port(port_text) if colon else None
+    except argparse.ArgumentTypeError as exc:
+        raise argparse.ArgumentTypeError(f"PORT {exc}") from None
+    return int(ident), (addr, to)
+
+
+def gcs_overrides(
+    args: argparse.Namespace, configs: list[VehicleConfig]
+) -> dict[int, tuple[str, int | None]]:
+    """The --gcs targets by UAV id; ValueError naming --gcs for a repeated or unknown id."""
+    ids = {c.uav_id for c in configs}
+    out: dict[int, tuple[str, int | None]] = {}
+    for uav, target in args.gcs:
+        if uav in out:
+            raise ValueError(f"argument --gcs: vehicle {uav} given twice")
+        if uav not in ids:
+            raise ValueError(f"argument --gcs: no vehicle {uav} (the vehicles are "
+                             f"{', '.join(map(str, sorted(ids)))})")
+        out[uav] = target
+    return out
+
+
 def build_configs(args: argparse.Namespace) -> list[VehicleConfig]:
     """The vehicles; raises ValueError (naming the option or the file) for bad input."""
     key = parse_signing_key(args.signing_key) if args.signing_key else None
@@ -116,7 +185,10 @@ def build_configs(args: argparse.Namespace) -> list[VehicleConfig]:
     ]
 
 
-async def serve(args: argparse.Namespace, configs: list[VehicleConfig]) -> int:
+async def serve(
+    args: argparse.Namespace, configs: list[VehicleConfig],
+    gcs: dict[int, tuple[str, int | None]],
+) -> int:
     stop = asyncio.Event()
     got: list[int] = []
 
@@ -128,19 +200,36 @@ async def serve(args: argparse.Namespace, configs: list[VehicleConfig]) -> int:
     for sig in (signal.SIGINT, signal.SIGTERM):
         loop.add_signal_handler(sig, on_signal, sig)
     try:
-        fleet = await Fleet.start(
-            configs, base_port=args.base_port, local_base_port=args.local_base_port,
-            host=args.host, speedup=args.speedup, tlog_dir=args.tlog_dir,
-        )
+        try:
+            fleet = await Fleet.start(
+                configs, base_port=args.base_port, local_base_port=args.local_base_port,
+                host=args.host, gcs_host=args.gcs_host, gcs=gcs, speedup=args.speedup,
+                tlog_dir=args.tlog_dir,
+            )
+        except ValueError as exc:  # a destination no datagram reaches (e.g. base+ID > 65535)
+            return fail(args, exc)
         try:
             if args.json:
-                vehicles = [{"id": i.uav_id, "sysid": i.sysid, "connect": i.connect}
-                            for i in fleet.infos]
+                vehicles = [
+                    {"id": i.uav_id, "sysid": i.sysid, "connect": i.connect,
+                     "connect_out": i.connect_out,
+                     "bind": {"host": i.bind_host, "port": i.local_port},
+                     "gcs": {"host": i.gcs_host, "port": i.gcs_port}}
+                    for i in fleet.infos
+                ]
                 print(json.dumps({"vehicles": vehicles}), flush=True)
             else:
                 for i in fleet.infos:
-                    print(f"vehicle {i.uav_id}: sysid {i.sysid}, connect {i.connect} "
-                          f"(vehicle port {i.local_port})", flush=True)
+                    print(f"vehicle {i.uav_id}: sysid {i.sysid}, bound to {i.bind_host}:"
+                          f"{i.local_port}, sends to {i.gcs_host}:{i.gcs_port}; connect "
+                          f"{i.connect} (GCS listens), connect_out {i.connect_out} "
+                          "(GCS connects out)", flush=True)
+                wild = [i.uav_id for i in fleet.infos if i.bind_host in WILDCARD_LOOPBACK
+                        and i.connect_out == f"udpout:{i.bind_host}:{i.local_port}"]
+                if wild:
+                    print(f"connect_out of vehicle {', '.join(map(str, wild))} names the "
+                          f"wildcard {args.host}: a remote GCS uses this machine's address",
+                          flush=True)
                 print(f"{len(fleet.infos)} vehicles at x{args.speedup:g} speed; "
                       "Ctrl-C to stop", flush=True)
             with contextlib.suppress(TimeoutError):
@@ -157,9 +246,10 @@ async def serve(args: argparse.Namespace, configs: list[VehicleConfig]) -> int:
 def run(args: argparse.Namespace) -> int:
     try:
         configs = build_configs(args)
+        gcs = gcs_overrides(args, configs)
     except (ScenarioError, ValueError, OSError) as exc:
         return fail(args, exc)
     try:
-        return asyncio.run(serve(args, configs))
+        return asyncio.run(serve(args, configs, gcs))
     except OSError as exc:
         return fail(args, exc, EXIT_FAILED)

@@ -200,8 +200,12 @@ def test_cli_json_line_then_clean_exit_on_signal(sig: int) -> None:
             assert proc.stdout is not None
             line = proc.stdout.readline()
             doc = json.loads(line)
+            local = doc["vehicles"][0]["bind"]["port"]
             assert doc == {"vehicles": [
-                {"id": 1, "sysid": 1, "connect": f"udpin:127.0.0.1:{gcs.port}"}]}
+                {"id": 1, "sysid": 1, "connect": f"udpin:127.0.0.1:{gcs.port}",
+                 "connect_out": f"udpout:127.0.0.1:{local}",
+                 "bind": {"host": "127.0.0.1", "port": local},
+                 "gcs": {"host": "127.0.0.1", "port": gcs.port}}]}
             got = asyncio.run(gcs.recv(1.2))
             assert any(m.get_type() == "HEARTBEAT" for m in got)
             proc.send_signal(sig)

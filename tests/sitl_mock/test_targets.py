@@ -1,0 +1,287 @@
+"""Where mock vehicles bind and where they send: `Fleet.start(host, gcs_host, gcs)` and the
+`mock` CLI's --host/--gcs-host/--gcs, checked on the addresses of real loopback datagrams.
+
+Linux routes all of 127.0.0.0/8 on lo, so 127.0.0.2 and 127.0.0.3 stand for other hosts.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+from pymavlink.dialects.v20 import common as M
+
+from sitl_mock.adapter import EndpointInfo, Fleet, gcs_targets
+from sitl_mock.core import VehicleConfig
+
+pytestmark = pytest.mark.timeout(60)
+ROOT = Path(__file__).resolve().parents[2]
+network = pytest.mark.network
+
+
+class Listener:
+    """A UDP socket on (host, port or a free one) that keeps each message with its source."""
+
+    def __init__(self, host: str = "127.0.0.1", port: int = 0) -> None:
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        try:
+            self.sock.bind((host, port))
+        except OSError:
+            self.sock.close()
+            raise
+        self.sock.setblocking(False)
+        self.host, self.port = self.sock.getsockname()
+        self.mav = M.MAVLink(None, srcSystem=255, srcComponent=190)
+
+    def close(self) -> None:
+        self.sock.close()
+
+    async def recv(self, seconds: float) -> list[tuple[Any, tuple[str, int]]]:
+        out: list[tuple[Any, tuple[str, int]]] = []
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                data, src = self.sock.recvfrom(65536)
+            except BlockingIOError:
+                await asyncio.sleep(0.01)
+                continue
+            out.extend((m, src) for m in self.mav.parse_buffer(data) or []
+                       if m.get_type() != "BAD_DATA")
+        return out
+
+    def send_heartbeat(self, to: tuple[str, int]) -> None:
+        self.sock.sendto(M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(self.mav), to)
+
+
+def heartbeats(got: list[tuple[Any, tuple[str, int]]]) -> list[tuple[int, tuple[str, int]]]:
+    return [(m.get_srcSystem(), src) for m, src in got if m.get_type() == "HEARTBEAT"]
+
+
+def same_port_on_two_addresses() -> tuple[Listener, Listener]:
+    """Listeners on 127.0.0.2:P and 127.0.0.1:P, one free port P."""
+    for _ in range(50):
+        other = Listener("127.0.0.2")
+        try:
+            return other, Listener("127.0.0.1", other.port)
+        except OSError:
+            other.close()
+    raise RuntimeError("no port free on both 127.0.0.1 and 127.0.0.2")
+
+
+# -- pure: the destinations and the connection strings ------------------------------
+
+
+def test_default_destination_is_the_bind_address_or_its_loopback() -> None:
+    kw: dict[str, Any] = {"base_port": 14540, "gcs_host": None, "gcs": None}
+    assert gcs_targets([1, 2], host="127.0.0.2", **kw) == {
+        1: ("127.0.0.2", 14541), 2: ("127.0.0.2", 14542)}
+    assert gcs_targets([3], host="0.0.0.0", **kw) == {3: ("127.0.0.1", 14543)}
+    assert gcs_targets([3], host="::", **kw) == {3: ("::1", 14543)}
+    kw["gcs_host"] = "10.0.0.9"
+    assert gcs_targets([3], host="0.0.0.0", **kw) == {3: ("10.0.0.9", 14543)}
+
+
+def test_per_vehicle_overrides_with_and_without_a_port() -> None:
+    got = gcs_targets([1, 2, 3], base_port=100, host="0.0.0.0", gcs_host="10.0.0.9",
+                      gcs={1: ("10.0.0.1", 5760), 2: ("10.0.0.2", None)})
+    assert got == {1: ("10.0.0.1", 5760), 2: ("10.0.0.2", 102), 3: ("10.0.0.9", 103)}
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"gcs": {7: ("10.0.0.1", None), 9: ("10.0.0.1", None)}}, "no vehicle with UAV id 7, 9"),
+    ({"gcs_host": "0.0.0.0"}, "UAV 1: cannot send to '0.0.0.0'"),
+    ({"gcs": {2: ("::", 1)}}, "UAV 2: cannot send to '::'"),
+    ({"base_port": 65534}, "UAV 2: GCS port 65536 is not in 1-65535"),
+    ({"gcs": {1: ("10.0.0.1", 0)}}, "UAV 1: GCS port 0"),
+    ({"gcs_host": "::1"}, r"bound to 127.0.0.1 \(IPv4\) cannot send to ::1 \(IPv6\)"),
+])
+def test_impossible_destinations_are_refused(kw: dict[str, Any], match: str) -> None:
+    args: dict[str, Any] = {"base_port": 14540, "host": "127.0.0.1", "gcs_host": None,
+                            "gcs": None, **kw}
+    with pytest.raises(ValueError, match=match):
+        gcs_targets([1, 2], **args)
+
+
+def test_connect_listens_where_the_vehicle_sends_connect_out_reaches_its_socket() -> None:
+    info = EndpointInfo(1, 1, gcs_host="10.0.0.9", gcs_port=14541, bind_host="127.0.0.2",
+                        local_port=40001)
+    assert info.connect == "udpin:10.0.0.9:14541"
+    assert info.connect_out == "udpout:127.0.0.2:40001"
+    local = EndpointInfo(1, 1, "127.0.0.1", 14541, "0.0.0.0", 40001)
+    assert local.connect_out == "udpout:127.0.0.1:40001"  # the GCS is here: loopback works
+    remote = EndpointInfo(1, 1, "10.0.0.9", 14541, "0.0.0.0", 40001)
+    assert remote.connect_out == "udpout:0.0.0.0:40001"  # only the user knows the address
+
+
+# -- real loopback datagrams ----------------------------------------------------------
+
+
+@network
+def test_an_override_gets_the_heartbeats_and_the_default_gets_none() -> None:
+    async def main() -> None:
+        default, override = Listener(), Listener("127.0.0.2")
+        try:
+            async with await Fleet.start(
+                [VehicleConfig(uav_id=1)], base_port=default.port - 1,
+                gcs={1: ("127.0.0.2", override.port)},
+            ) as fleet:
+                (info,) = fleet.infos
+                assert (info.gcs_host, info.gcs_port) == ("127.0.0.2", override.port)
+                got, missed = await asyncio.gather(override.recv(1.2), default.recv(1.2))
+            assert heartbeats(got) and set(heartbeats(got)) == {(1, ("127.0.0.1", info.local_port))}
+            assert missed == []
+        finally:
+            default.close()
+            override.close()
+
+    asyncio.run(main())
+
+
+@network
+def test_an_override_without_a_port_uses_base_plus_id_at_that_address() -> None:
+    async def main() -> None:
+        wanted, same_port_elsewhere = same_port_on_two_addresses()
+        try:
+            async with await Fleet.start(
+                [VehicleConfig(uav_id=1)], base_port=wanted.port - 1,
+                gcs={1: ("127.0.0.2", None)},
+            ):
+                got, missed = await asyncio.gather(wanted.recv(1.2),
+                                                   same_port_elsewhere.recv(1.2))
+            assert {sysid for sysid, _ in heartbeats(got)} == {1}
+            assert missed == []
+        finally:
+            wanted.close()
+            same_port_elsewhere.close()
+
+    asyncio.run(main())
+
+
+@network
+def test_bound_on_one_address_sending_to_another_and_answering_who_talks() -> None:
+    async def main() -> None:
+        gcs, caller = Listener("127.0.0.1"), Listener("127.0.0.3")
+        try:
+            async with await Fleet.start(
+                [VehicleConfig(uav_id=1)], base_port=gcs.port - 1, host="127.0.0.2",
+                gcs_host="127.0.0.1",
+            ) as fleet:
+                (info,) = fleet.infos
+                assert info.bind_host == "127.0.0.2" and info.gcs_host == "127.0.0.1"
+                assert info.connect == f"udpin:127.0.0.1:{gcs.port}"
+                assert info.connect_out == f"udpout:127.0.0.2:{info.local_port}"
+                got = await gcs.recv(1.2)
+                assert heartbeats(got)
+                assert {src for _, src in got} == {("127.0.0.2", info.local_port)}
+                # A GCS connecting out (connect_out) takes the link over, as with PX4.
+                caller.send_heartbeat(("127.0.0.2", info.local_port))
+                await asyncio.sleep(0.2)
+                await gcs.recv(0.1)  # what was on its way before the switch
+                taken, left = await asyncio.gather(caller.recv(1.2), gcs.recv(1.2))
+            assert {src for _, src in heartbeats(taken)} == {("127.0.0.2", info.local_port)}
+            assert left == []
+        finally:
+            gcs.close()
+            caller.close()
+
+    asyncio.run(main())
+
+
+@network
+def test_start_refuses_gcs_ids_that_are_not_in_the_fleet() -> None:
+    async def main() -> None:
+        with pytest.raises(ValueError, match="no vehicle with UAV id 5 "):
+            await Fleet.start([VehicleConfig(uav_id=1)], gcs={5: ("127.0.0.1", None)})
+
+    asyncio.run(main())
+
+
+# -- the CLI ---------------------------------------------------------------------------
+
+
+@network
+def test_cli_json_names_bind_gcs_and_both_connect_strings() -> None:
+    first, second = Listener("127.0.0.1"), Listener("127.0.0.3")
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "gcs_bridge.cli", "mock", "--count", "2", "--json",
+         "--host", "127.0.0.2", "--gcs-host", "127.0.0.1", "--base-port", str(first.port - 1),
+         "--gcs", f"2=127.0.0.3:{second.port}", "--duration", "30"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+        env={**os.environ, "PYTHONPATH": str(ROOT)},
+    )
+    try:
+        assert proc.stdout is not None
+        v1, v2 = json.loads(proc.stdout.readline())["vehicles"]
+        p1, p2 = v1["bind"]["port"], v2["bind"]["port"]
+        assert v1 == {"id": 1, "sysid": 1, "connect": f"udpin:127.0.0.1:{first.port}",
+                      "connect_out": f"udpout:127.0.0.2:{p1}",
+                      "bind": {"host": "127.0.0.2", "port": p1},
+                      "gcs": {"host": "127.0.0.1", "port": first.port}}
+        assert v2 == {"id": 2, "sysid": 2, "connect": f"udpin:127.0.0.3:{second.port}",
+                      "connect_out": f"udpout:127.0.0.2:{p2}",
+                      "bind": {"host": "127.0.0.2", "port": p2},
+                      "gcs": {"host": "127.0.0.3", "port": second.port}}
+
+        async def both() -> list[list[tuple[Any, tuple[str, int]]]]:
+            return list(await asyncio.gather(first.recv(1.5), second.recv(1.5)))
+
+        got1, got2 = asyncio.run(both())
+        assert set(heartbeats(got1)) == {(1, ("127.0.0.2", p1))}
+        assert set(heartbeats(got2)) == {(2, ("127.0.0.2", p2))}
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(10) == 0
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)
+        for f in (proc.stdout, proc.stderr):
+            if f is not None:
+                f.close()
+        first.close()
+        second.close()
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--gcs", "1"], "argument --gcs: must be ID=HOST[:PORT], got '1'"),
+    (["--gcs", "x=127.0.0.1"], "argument --gcs: must be ID=HOST[:PORT], got 'x=127.0.0.1'"),
+    (["--gcs", "1=gcs.local"], "argument --gcs: HOST must be an IPv4 address, got 'gcs.local'"),
+    (["--gcs", "1=0.0.0.0"], "argument --gcs: HOST must be a ground station's address"),
+    (["--gcs", "1=127.0.0.1:70000"], "argument --gcs: PORT must be <= 65535, got 70000"),
+    (["--gcs", "1=127.0.0.1:"], "argument --gcs: must be ID=HOST[:PORT], got '1=127.0.0.1:'"),
+    (["--gcs-host", "300.1.1.1"], "argument --gcs-host: must be an IPv4 address"),
+])
+def test_cli_bad_gcs_values_are_one_line_naming_the_option(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from gcs_bridge.cli import main
+
+    with pytest.raises(SystemExit) as usage:
+        main(["mock", "--count", "2", *argv])
+    assert usage.value.code == 2
+    err = capsys.readouterr().err
+    assert err.strip().splitlines()[-1].startswith(f"uav-replan mock: error: {message}")
+    assert "Traceback" not in err
+
+
+@pytest.mark.parametrize(("argv", "message"), [
+    (["--gcs", "9=127.0.0.1"], "argument --gcs: no vehicle 9 (the vehicles are 1, 2)"),
+    (["--gcs", "2=127.0.0.1", "--gcs", "2=127.0.0.3"], "argument --gcs: vehicle 2 given twice"),
+])
+def test_cli_unknown_or_repeated_ids_are_one_line_naming_the_option(
+    argv: list[str], message: str, capsys: pytest.CaptureFixture[str]
+) -> None:
+    from gcs_bridge.cli import main
+
+    assert main(["mock", "--count", "2", *argv]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""
+    assert captured.err == f"uav-replan mock: error: {message}\n"
