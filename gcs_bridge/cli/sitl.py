@@ -21,6 +21,7 @@ from gcs_bridge.cli.common import (
     probability,
 )
 from gcs_bridge.mavlink.codec import parse_signing_key
+from gcs_bridge.sitl import netns as ns
 from gcs_bridge.sitl.report import format_summary, summary
 from gcs_bridge.sitl.runner import DEFAULT_SCENARIO, closed_loop
 from planners.checks import geometry_issues
@@ -92,6 +93,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--signing-key", metavar="HEX|@FILE",
         help="MAVLink 2 signing on every vehicle and bridge: 64 hex digits or @file",
     )
+    parser.add_argument(
+        "--netns", action="store_true",
+        help="run as deployed: each bridge process on a host of its own (a network "
+        "namespace with its own address), the vehicles on another, Zenoh over TCP between "
+        "them; needs root and Linux; everything it creates is removed at the end",
+    )
+    parser.add_argument(
+        "--netns-loss", type=probability, default=0.0, metavar="P",
+        help="with --netns: share of the packets between bridge hosts the kernel drops "
+        "(nftables), 0-0.99 (default 0)",
+    )
+    parser.add_argument(
+        "--vehicles-first", action="store_true",
+        help="start the vehicles before the bridges (default: bridges first)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -117,6 +133,14 @@ def run(args: argparse.Namespace) -> int:
     if sc.path_estimates_m:
         log.info("path_estimates_m is ignored in the closed loop; the agents estimate live")
 
+    if args.netns_loss and not args.netns:
+        return fail(args, "--netns-loss needs --netns")
+    if args.netns and (args.mavlink_loss or args.mavlink_jitter):
+        return fail(args, "--netns: the MAVLink links are wires; give the radio's loss "
+                    "between hosts with --netns-loss")
+    if args.netns and (why := ns.unsupported()) is not None:
+        return fail(args, f"--netns: {why}", EXIT_FAILED)
+
     def on_term(_sig: int, _frame: object) -> None:
         raise KeyboardInterrupt  # the same clean stop as Ctrl-C, report included
 
@@ -134,6 +158,9 @@ def run(args: argparse.Namespace) -> int:
             mavlink_loss=args.mavlink_loss,
             mavlink_jitter_s=args.mavlink_jitter,
             seed=args.seed,
+            netns=args.netns,
+            netns_loss=args.netns_loss,
+            vehicles_first=args.vehicles_first,
         )
     except RuntimeError as exc:
         return fail(args, exc, EXIT_FAILED)

@@ -23,6 +23,7 @@ import signal
 import sys
 import time
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -30,13 +31,15 @@ import yaml
 
 from gcs_bridge.agent.config import BridgeConfig, mesh_section, scenario_radio
 from gcs_bridge.events import BridgeCrashed, BridgesReady, Event, LogLine, MockReady
+from gcs_bridge.sitl import netns as ns
 from gcs_bridge.sitl.ports import free_tcp_port, free_udp_base
 from gcs_bridge.sitl.report import build_report
 from gcs_bridge.sitl.state import RunState, UavRecord
 from gcs_bridge.sitl.stopflag import stop_on_flag
-from planners.model import SitlSettings
+from planners.model import Scenario, SitlSettings
 from planners.paths import Method
 from planners.scenario import load_scenario
+from sitl_mock.adapter import DEFAULT_BASE_PORT
 
 log = logging.getLogger(__name__)
 
@@ -46,6 +49,7 @@ log = logging.getLogger(__name__)
 # only U1 without its task, and it just returns.
 DEFAULT_SCENARIO = "paper_4_2_2.yaml"
 SIM_SWARM_KEY = bytes(range(32))  # loopback SITL only; real swarms set their own
+ZENOH_PORT = 7447  # Zenoh's own port, on hosts of their own (--netns)
 
 
 # --- child processes (spawned: Zenoh breaks after fork) ------------------------------
@@ -81,10 +85,14 @@ def mock_main(
     stop_evt: Any,
     signing_key: bytes | None = None,
     log_level: int = logging.WARNING,
+    place: Placement | None = None,
 ) -> None:
     """Child process: every vehicle of the scenario, until `stop_evt`."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
     _child_logging(events, log_level)
+    place = place or Placement()
+    if place.netns:
+        ns.enter(place.netns)
     from sitl_mock.adapter import Fleet, signing_timestamp_now
     from sitl_mock.core import scenario_vehicles
 
@@ -100,6 +108,8 @@ def mock_main(
         fleet = await Fleet.start(
             configs,
             base_port=base_port,
+            host=place.address,
+            gcs={u: (a, None) for u, a in place.gcs.items()},
             speedup=speedup,
             tlog_dir=Path(tlog_dir) if tlog_dir else None,
         )
@@ -124,10 +134,13 @@ def bridge_main(
     stop_evt: Any,
     signing_key: bytes | None = None,
     log_level: int = logging.WARNING,
+    netns: str | None = None,
 ) -> None:
     """Child process: the bridge agents of `specs`, until `stop_evt`."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     _child_logging(events, log_level)
+    if netns:
+        ns.enter(netns)  # before the first socket: the Zenoh session's threads follow
     from gcs_bridge.agent.host import AgentSpec, run_bridges
 
     sc = load_scenario(scenario_path)
@@ -150,6 +163,16 @@ def bridge_main(
     except Exception as exc:  # reported to the parent, which decides
         events.put((0, BridgeCrashed(at=time.time(), error=repr(exc))))
         raise
+
+
+@dataclass(frozen=True)
+class Placement:
+    """Where the mock runs: its namespace (None: this one), the address its
+    vehicles bind to, and each UAV's bridge address if not `address`."""
+
+    netns: str | None = None
+    address: str = "127.0.0.1"
+    gcs: Mapping[int, str] = field(default_factory=dict)
 
 
 # --- the runner ------------------------------------------------------------------------------
@@ -257,6 +280,9 @@ def closed_loop(
     mavlink_jitter_s: float = 0.0,
     seed: int | None = None,
     disrupt: Mapping[int, tuple[str, str]] | None = None,
+    netns: bool = False,
+    netns_loss: float = 0.0,
+    vehicles_first: bool = False,
 ) -> dict[str, Any]:
     """Run the closed loop once; returns the report (also written to `out`).
 
@@ -271,6 +297,14 @@ def closed_loop(
     event): when its bridge reports the event, its process gets SIGKILL
     ("KILL") or SIGSTOP ("STOP"); this needs one bridge process per UAV (the
     default up to 8 UAVs).
+
+    With `netns` every bridge process runs on a host of its own, a network
+    namespace with its own address, and the vehicles on one more
+    (`gcs_bridge.sitl.netns`); Zenoh runs over TCP between them, and
+    `netns_loss` drops that share of the packets between bridge hosts in the
+    kernel. The namespaces are removed however the run ends. `vehicles_first`
+    starts the vehicles before the bridges (the default is the other way
+    round; both must work).
     """
     out.mkdir(parents=True, exist_ok=True)
     eff = _effective_scenario(path, sitl, seed, out)
@@ -280,10 +314,52 @@ def closed_loop(
     groups = [ids[k::n_proc] for k in range(n_proc) if ids[k::n_proc]]
     if disrupt and any(len(g) > 1 for g in groups):
         raise ValueError("disrupt needs one bridge process per UAV")
-    base = free_udp_base(ids)
     lossy = mavlink_loss > 0 or mavlink_jitter_s > 0
-    bridge_base = free_udp_base(ids, avoid=base) if lossy else base
-    hub = f"tcp/127.0.0.1:{free_tcp_port()}"
+    if netns and lossy:
+        raise ValueError("with netns, MAVLink links are wires: use netns_loss for the radio")
+    topo = ns.create(len(groups), loss=netns_loss) if netns else None
+    try:
+        return _closed_loop(
+            sc, eff, groups, sitl, out=out, tlog=tlog, estimator=estimator, progress=progress,
+            signing_key=signing_key, mavlink_loss=mavlink_loss,
+            mavlink_jitter_s=mavlink_jitter_s, disrupt=disrupt, topo=topo,
+            vehicles_first=vehicles_first,
+        )
+    finally:
+        if topo is not None:
+            ns.remove(topo)
+
+
+def _closed_loop(
+    sc: Scenario,
+    eff: Path,
+    groups: Sequence[Sequence[int]],
+    sitl: SitlSettings,
+    *,
+    out: Path,
+    tlog: bool,
+    estimator: Method,
+    progress: bool,
+    signing_key: bytes | None,
+    mavlink_loss: float,
+    mavlink_jitter_s: float,
+    disrupt: Mapping[int, tuple[str, str]] | None,
+    topo: ns.Topology | None,
+    vehicles_first: bool,
+) -> dict[str, Any]:
+    ids = [u.id for u in sc.uavs]
+    lossy = mavlink_loss > 0 or mavlink_jitter_s > 0
+    if topo is None:
+        base = free_udp_base(ids)
+        bridge_base = free_udp_base(ids, avoid=base) if lossy else base
+        hub = f"tcp/127.0.0.1:{free_tcp_port()}"
+        host_of = {u: "127.0.0.1" for u in ids}
+        place = Placement()
+    else:  # hosts of their own: PX4 SITL's ports and Zenoh's port, no clash possible
+        base = bridge_base = DEFAULT_BASE_PORT
+        hub = f"tcp/{topo.bridges[0].address}:{ZENOH_PORT}"
+        host_of = {u: topo.bridges[k].address for k, g in enumerate(groups) for u in g}
+        place = Placement(topo.vehicles.netns, topo.vehicles.address, host_of)
     radio = scenario_radio(sc, loss=sitl.radio_loss, delay_s=sitl.radio_delay_s)
     level = logging.getLogger().getEffectiveLevel()
 
@@ -295,26 +371,31 @@ def closed_loop(
         target=mock_main,
         name="mock",
         args=(str(eff), base, sitl.speedup, tlogs, inbox.queue_for("mock"), stop_evt,
-              signing_key, level),
+              signing_key, level, place),
     )
     bridges = []
     owner: dict[int, Any] = {}  # UAV -> its bridge process
     for k, group in enumerate(groups):
+        own = host_of[group[0]]
+        if topo is None:
+            listen = [hub] if k == 0 else []
+        else:  # an address the other hosts reach, as a deployment would listen
+            listen = [hub] if k == 0 else [f"tcp/{own}:{ZENOH_PORT}"]
         section = mesh_section(
             "sitl",
             SIM_SWARM_KEY,
-            listen=[hub] if k == 0 else [],
+            listen=listen,
             connect=[] if k == 0 else [hub],
             radio=radio,
-            # Loopback: Zenoh must not drop under bursts; the radio emulates loss.
+            # Zenoh must not drop under bursts; the radio (and the kernel) emulate loss.
             zenoh={"block_on_congestion": True},
         )
-        specs = [(u, f"udpin:127.0.0.1:{bridge_base + u}") for u in group]
+        specs = [(u, f"udpin:{own}:{bridge_base + u}") for u in group]
         proc = ctx.Process(
             target=bridge_main,
             name=f"bridge{k}",
             args=(str(eff), specs, section, estimator, inbox.queue_for(f"bridge{k}"),
-                  stop_evt, signing_key, level),
+                  stop_evt, signing_key, level, topo.bridges[k].netns if topo else None),
         )
         bridges.append(proc)
         owner.update(dict.fromkeys(group, proc))
@@ -334,6 +415,8 @@ def closed_loop(
     state = RunState(
         {u.id: UavRecord(u.id, u.task, u.task) for u in sc.uavs}, [f.at_s for f in sc.faults]
     )
+    if topo is not None:
+        state.hosts = dict(host_of)
     shown = Progress(progress)
 
     def take(uid: int, event: Event) -> None:
@@ -349,8 +432,10 @@ def closed_loop(
             procs[-1].start()
             if not relay_ready.wait(30):
                 raise _Ended("relay_did_not_start")
-        # Bridges first: the vehicles' simulated time (and so the faults'
-        # schedule) starts only when every agent is listening.
+        # Bridges first by default: the vehicles' simulated time (and so the
+        # faults' schedule) starts only when every agent is listening.
+        if vehicles_first:
+            mock.start()
         for p in bridges:
             p.start()
         ready = 0
@@ -361,7 +446,8 @@ def closed_loop(
             for uid, event in got:
                 ready += isinstance(event, BridgesReady)
                 take(uid, event)
-        mock.start()
+        if not vehicles_first:
+            mock.start()
         while True:
             for uid, event in inbox.get(timeout=0.2):
                 take(uid, event)
@@ -402,6 +488,13 @@ def closed_loop(
         shown.update(state.progress(time.time()), time.time(), force=True)
         shown.end()
     report = build_report(sc, state, outcome=outcome, out=out, wall_s=time.time() - wall0)
+    if topo is not None:
+        report["netns"] = {
+            "vehicles": topo.vehicles.address,
+            "hosts": {str(u): a for u, a in sorted(host_of.items())},
+            "loss": topo.loss,
+            "dropped_packets": ns.dropped(topo),
+        }
     report_path = out / "report.json"
     report["files"]["report"] = str(report_path)
     report_path.write_text(json.dumps(report, indent=2))

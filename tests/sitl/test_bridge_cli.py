@@ -63,3 +63,34 @@ def test_bridge_refuses_an_unknown_uav() -> None:
     _, err = p.communicate(timeout=60)
     assert p.returncode == 2
     assert "UAV 42 is not in" in err and "Traceback" not in err
+
+
+def test_bridge_started_long_before_its_vehicle_waits_for_it() -> None:
+    """A link that was never up is not a fault: a bridge up for longer than the
+    3 s heartbeat watchdog before its vehicle boots flies it all the same."""
+    scenario = str(config_path("paper_4_2_2.yaml"))
+    base = free_udp_base(range(1, 8))
+    bridge = cli("bridge", "--scenario", scenario, "--agent", f"1=udpin:127.0.0.1:{base + 1}",
+                 "--swarm-key", "00" * 32)
+    mock = None
+    try:
+        assert bridge.stdout is not None
+        assert json.loads(bridge.stdout.readline())["event"] == "ready"
+        time.sleep(4.0)  # the vehicle boots after the watchdog's 3 s
+        mock = cli("mock", scenario, "--json", "--base-port", str(base), "--speedup", "5")
+        seen: list[dict[str, object]] = []
+        deadline = time.monotonic() + 60
+        while not any(e["event"] == "started" for e in seen) and time.monotonic() < deadline:
+            line = bridge.stdout.readline()
+            if not line:
+                break
+            seen.append(json.loads(line))
+        names = [e["event"] for e in seen if e["event"] != "zenoh_links"]
+        assert names[:3] == ["link_up", "mission_acked", "started"], names
+        assert not any(e["event"] == "assessment" and e["fault"] for e in seen), seen
+    finally:
+        for p in (bridge, mock):
+            if p is not None and p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        codes = [p.wait(timeout=30) for p in (bridge, mock) if p is not None]
+    assert codes == [0, 0]

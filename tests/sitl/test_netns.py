@@ -1,0 +1,191 @@
+"""One bridge per host: the closed loop across network namespaces, Zenoh over real TCP.
+
+Every address here lives inside namespaces the test (or the run) creates
+itself, and every namespace is removed afterwards, which the tests check. On a
+machine that cannot make namespaces (not root, no `ip`) they are skipped
+with the reason.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from gcs_bridge.sitl import netns as ns
+from gcs_bridge.sitl.runner import closed_loop
+from planners.scenario import config_path, load_scenario
+from tests.sitl.test_closed_loop import check_common
+
+pytestmark = [
+    pytest.mark.network,
+    pytest.mark.timeout(240),
+    pytest.mark.skipif(ns.unsupported() is not None, reason=str(ns.unsupported())),
+]
+ROOT = Path(__file__).resolve().parents[2]
+TABLE_11 = {1: 2, 2: None, 3: None, 4: 4, 5: 3, 6: None, 7: 5}  # the paper's result
+
+
+def ours() -> list[str]:
+    """This process's namespaces (a run's prefix is its runner's pid)."""
+    return ns.existing(f"uavr{os.getpid()}-")
+
+
+def _count_received(netns: str, address: str, port: int, ready: Any, out: Any) -> None:
+    """Child: join `netns`, count the datagrams that reach address:port."""
+    ns.enter(netns)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        s.bind((address, port))
+        s.settimeout(1.0)
+        ready.set()
+        n = 0
+        try:
+            while True:
+                s.recv(64)
+                n += 1
+        except TimeoutError:
+            out.put(n)
+
+
+def _send(netns: str, address: str, port: int, n: int) -> None:
+    ns.enter(netns)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+        for k in range(n):
+            s.sendto(b"x", (address, port))
+            if k % 50 == 49:
+                time.sleep(0.01)  # stay under the receiver's buffer
+
+
+def received(src: ns.Host, dst: ns.Host, n: int) -> int:
+    ctx = mp.get_context("spawn")
+    ready, out = ctx.Event(), ctx.Queue()
+    rx = ctx.Process(target=_count_received, args=(dst.netns, dst.address, 9000, ready, out))
+    rx.start()
+    try:
+        assert ready.wait(30)
+        tx = ctx.Process(target=_send, args=(src.netns, dst.address, 9000, n))
+        tx.start()
+        tx.join(30)
+        return int(out.get(timeout=30))
+    finally:
+        rx.join(10)
+        if rx.is_alive():
+            rx.kill()
+        out.close()
+
+
+def test_hosts_reach_each_other_and_the_kernel_drops_between_bridge_hosts() -> None:
+    topo = ns.create(2, loss=0.5)
+    try:
+        assert sorted(ours()) == sorted(topo.namespaces)
+        a, b = topo.bridges
+        # between bridge hosts: Binomial(400, 0.5) arrives, 200 +- 50 at 5 sigma
+        assert 150 <= received(a, b, 400) <= 250
+        # a vehicle's link is a wire: nothing dropped
+        assert received(topo.vehicles, a, 400) == 400
+        assert ns.dropped(topo) is not None and ns.dropped(topo) >= 150
+    finally:
+        ns.remove(topo)
+    assert ours() == []
+
+
+def test_namespaces_removed_when_the_run_fails(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    import gcs_bridge.sitl.runner as runner
+
+    def broken(*_args: Any, **_kw: Any) -> dict[str, Any]:
+        assert ours(), "the namespaces should exist while the loop runs"
+        raise RuntimeError("a failure mid-run")
+
+    monkeypatch.setattr(runner, "_closed_loop", broken)
+    sc = load_scenario(config_path("paper_4_2_2.yaml"))
+    with pytest.raises(RuntimeError, match="mid-run"):
+        closed_loop(config_path("paper_4_2_2.yaml"), sc.sitl, out=tmp_path, netns=True,
+                    progress=False)
+    assert ours() == []
+
+
+def fly(out: Path, **kw: Any) -> dict[str, Any]:
+    sc = load_scenario(config_path("paper_4_2_2.yaml"))
+    report = closed_loop(config_path("paper_4_2_2.yaml"), sc.sitl, out=out, progress=False,
+                         netns=True, **kw)
+    assert not mp.active_children(), "a process was left running"
+    assert ours() == [], "a namespace was left behind"
+    return report
+
+
+def check_across_hosts(report: dict[str, Any]) -> None:
+    check_common(report)  # completed, equal to `plan` on the snapshot, every task reached
+    hosts = {int(u): a for u, a in report["netns"]["hosts"].items()}
+    assert len(set(hosts.values())) == 7  # seven bridge hosts
+    spanning = [m for m in report["reference"]["agent_subsystems"].values() if len(m) > 1]
+    assert spanning, "no subsystem with two members"
+    for members in spanning:  # each member replanned from its own host
+        assert len({hosts[m] for m in members}) == len(members)
+    # Zenoh: every bridge process holds a direct link to every other, over
+    # its host's own address (not loopback)
+    for b in report["zenoh"]:
+        assert b["reaches_all"], b
+        own = b["host"]
+        assert all(link["local"].split("/")[1].startswith(own + ":") for link in b["links"]), b
+
+
+@pytest.mark.slow
+def test_4_2_2_with_a_host_per_bridge_reproduces_table_11(tmp_path: Path) -> None:
+    report = fly(tmp_path)
+    check_across_hosts(report)
+    assert {int(k): v["final_task"] for k, v in report["uavs"].items()} == TABLE_11
+    assert report["netns"]["dropped_packets"] is None  # no loss asked
+
+
+@pytest.mark.slow
+def test_4_2_2_across_hosts_with_20_percent_kernel_loss(tmp_path: Path) -> None:
+    report = fly(tmp_path, netns_loss=0.2)
+    check_across_hosts(report)
+    assert {int(k): v["final_task"] for k, v in report["uavs"].items()} == TABLE_11
+    assert report["netns"]["loss"] == 0.2 and report["netns"]["dropped_packets"] > 0
+
+
+@pytest.mark.slow
+def test_vehicles_started_before_the_bridges(tmp_path: Path) -> None:
+    """The bridges attach to vehicles already up (the default order is the
+    other way round). When the faults strike relative to the bridges' start
+    depends on the start-up time, so only the invariants are checked."""
+    check_across_hosts(fly(tmp_path, vehicles_first=True))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_namespaces_removed_when_the_run_is_stopped(tmp_path: Path, sig: int) -> None:
+    p = subprocess.Popen(
+        [sys.executable, "-m", "gcs_bridge.cli", "sitl", "--netns", "--out", str(tmp_path)],
+        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )
+    prefix = f"uavr{p.pid}-"
+    try:
+        assert p.stderr is not None
+        # the first progress line: the vehicles and every bridge are up
+        for line in p.stderr:
+            if line.startswith("t="):
+                break
+        assert len(ns.existing(prefix)) == 9  # switch, vehicles, seven bridge hosts
+        p.send_signal(sig)
+        p.stderr.read()  # to the end: a full pipe must not block the run's exit
+        assert p.wait(timeout=60) == 130  # interrupted, the report written
+    finally:
+        if p.poll() is None:
+            p.kill()
+            p.wait(10)
+        if p.stderr is not None:
+            p.stderr.close()
+    assert ns.existing(prefix) == []
+    assert (tmp_path / "report.json").is_file()  # the partial report, as without --netns
