@@ -64,3 +64,24 @@ def test_progress_counts_each_uav_once() -> None:
     state = RunState(recs, [0.0])
     line = state.progress(0.0)
     assert "flying 1 | reached 1 | exited 2 | failed 0 | waiting 1 / 5" in line
+
+
+@pytest.mark.parametrize(
+    ("argv", "expected", "code"),
+    [
+        (["--netns"], "uav-replan sitl: error: --netns: network namespaces need root", 1),
+        (["--netns-loss", "0.2"], "uav-replan sitl: error: --netns-loss needs --netns", 2),
+    ],
+)
+def test_netns_refusals_are_one_line(
+    argv: list[str], expected: str, code: int,
+    monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str],
+) -> None:
+    """Without root (or with options that do not go together) --netns refuses
+    with one line before anything starts."""
+    from gcs_bridge.cli import main
+
+    monkeypatch.setattr("os.geteuid", lambda: 1000)
+    assert main(["sitl", *argv]) == code
+    out, err = capsys.readouterr()
+    assert out == "" and err.startswith(expected) and err.count("\n") == 1
