@@ -236,6 +236,21 @@ def _make_certs(d: Path) -> dict[str, str]:
     }
 
 
+async def _b_hears_a_and_c_does_not(
+    ma: AsyncMesh, mb: AsyncMesh, mc: AsyncMesh, payload: bytes
+) -> None:
+    """An agent on `ma` sends; the one on `mb` gets it, the one on `mc` (kept
+    out by its credentials) gets nothing."""
+    agent_a = ma.add_agent(1, lambda _t: (0.0, 0.0))
+    agent_b = mb.add_agent(2, lambda _t: (0.0, 0.0))
+    agent_c = mc.add_agent(3, lambda _t: (0.0, 0.0))
+    agent_a.send("hello", payload)
+    got = await asyncio.wait_for(agent_b.recv(), 10)
+    assert got.payload == payload
+    await asyncio.sleep(0.3)
+    assert agent_c.deliveries.empty()
+
+
 async def _tls_exchange(tls: dict[str, str], wrong_ca: dict[str, str]) -> tuple[int, int]:
     cfg = MeshConfig(swarm="tls", key=KEY)
     port = free_port()
@@ -249,14 +264,7 @@ async def _tls_exchange(tls: dict[str, str], wrong_ca: dict[str, str]) -> tuple[
         while not (ma.peers() and mb.peers()) and time.monotonic() < t_end:
             await asyncio.sleep(0.05)
         await asyncio.sleep(0.5)
-        agent_a = ma.add_agent(1, lambda _t: (0.0, 0.0))
-        agent_b = mb.add_agent(2, lambda _t: (0.0, 0.0))
-        agent_c = mc.add_agent(3, lambda _t: (0.0, 0.0))
-        agent_a.send("hello", b"over tls")
-        got = await asyncio.wait_for(agent_b.recv(), 10)
-        assert got.payload == b"over tls"
-        await asyncio.sleep(0.3)
-        assert agent_c.deliveries.empty()
+        await _b_hears_a_and_c_does_not(ma, mb, mc, b"over tls")
         return len(mb.peers()), len(mc.peers())
 
 
@@ -299,14 +307,8 @@ async def _through_config_files(tmp_path: Path, tls: dict[str, str]) -> None:
         # the link report names the peer and the TLS locators
         assert [k.peer for k in ma.links()] == [mb.zid]
         assert all(k.src.startswith("tls/") and k.dst.startswith("tls/") for k in ma.links())
-        agent_a = ma.add_agent(1, lambda _t: (0.0, 0.0))
-        agent_b = mb.add_agent(2, lambda _t: (0.0, 0.0))
-        agent_c = mc.add_agent(3, lambda _t: (0.0, 0.0))
-        agent_a.send("hello", b"tls and password from files")
-        got = await asyncio.wait_for(agent_b.recv(), 10)
-        assert got.payload == b"tls and password from files"
-        await asyncio.sleep(0.3)
-        assert agent_c.deliveries.empty() and mc.peers() == []
+        await _b_hears_a_and_c_does_not(ma, mb, mc, b"tls and password from files")
+        assert mc.peers() == []
 
 
 @pytest.mark.skipif(shutil.which("openssl") is None, reason="needs the openssl CLI")

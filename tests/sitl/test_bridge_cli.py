@@ -23,6 +23,14 @@ def cli(*args: str) -> subprocess.Popen[str]:
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 
+def stop(*procs: subprocess.Popen[str] | None) -> list[int]:
+    """SIGTERM to each process still running; their exit codes (0: a clean stop)."""
+    for p in procs:
+        if p is not None and p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+    return [p.wait(timeout=30) for p in procs if p is not None]
+
+
 def test_bridge_flies_the_initial_mission_of_a_mock_vehicle() -> None:
     scenario = str(config_path("paper_4_2_2.yaml"))
     base = free_udp_base(range(1, 8))
@@ -50,10 +58,7 @@ def test_bridge_flies_the_initial_mission_of_a_mock_vehicle() -> None:
         assert ready["agents"] == [1] and ready["mavlink"] == [conn]
         assert len(str(ready["zid"])) >= 16 and ready["zenoh_listen"] == ["tcp/127.0.0.1:0"]
     finally:
-        for p in (bridge, mock):
-            if p is not None and p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        codes = [p.wait(timeout=30) for p in (bridge, mock) if p is not None]
+        codes = stop(bridge, mock)
     assert codes == [0, 0]
 
 
@@ -89,8 +94,5 @@ def test_bridge_started_long_before_its_vehicle_waits_for_it() -> None:
         assert names[:3] == ["link_up", "mission_acked", "started"], names
         assert not any(e["event"] == "assessment" and e["fault"] for e in seen), seen
     finally:
-        for p in (bridge, mock):
-            if p is not None and p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        codes = [p.wait(timeout=30) for p in (bridge, mock) if p is not None]
+        codes = stop(bridge, mock)
     assert codes == [0, 0]
