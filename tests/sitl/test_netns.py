@@ -189,3 +189,63 @@ def test_namespaces_removed_when_the_run_is_stopped(tmp_path: Path, sig: int) ->
             p.stderr.close()
     assert ns.existing(prefix) == []
     assert (tmp_path / "report.json").is_file()  # the partial report, as without --netns
+
+
+def _in(host: ns.Host, *args: str) -> subprocess.Popen[str]:
+    """`uav-replan ARGS` on `host`, as a companion computer would run it."""
+    return subprocess.Popen(
+        ["ip", "netns", "exec", host.netns, sys.executable, "-m", "gcs_bridge.cli", *args],
+        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
+    )
+
+
+@pytest.mark.slow
+def test_the_deployment_commands_on_two_hosts() -> None:
+    """`uav-replan bridge` on two hosts and `uav-replan mock` on a third, as the
+    README deploys them: each bridge prints `ready`, links to the other over
+    its host's address, and flies its vehicle."""
+    import json
+
+    scenario = str(config_path("paper_4_2_2.yaml"))
+    topo = ns.create(2)
+    procs: list[subprocess.Popen[str]] = []
+    try:
+        (a, b), veh = topo.bridges, topo.vehicles
+        port = 7447
+        for k, host in enumerate((a, b), start=1):
+            zenoh = ["--zenoh-listen", f"tcp/{host.address}:{port}"]
+            if k == 2:
+                zenoh += ["--zenoh-connect", f"tcp/{a.address}:{port}"]
+            procs.append(_in(host, "bridge", "--scenario", scenario, "--uav-id", str(k),
+                             "--mavlink", f"udpin:{host.address}:{14540 + k}",
+                             "--swarm-key", "11" * 32, *zenoh))
+        seen: dict[int, list[dict[str, Any]]] = {1: [], 2: []}
+        for k, p in enumerate(procs, start=1):  # the bridges before their vehicles
+            assert p.stdout is not None
+            seen[k].append(json.loads(p.stdout.readline()))
+            assert seen[k][0]["event"] == "ready"
+        procs.append(_in(veh, "mock", scenario, "--json", "--host", veh.address,
+                         "--gcs", f"1={a.address}", "--gcs", f"2={b.address}"))
+        for k, p in enumerate(procs[:2], start=1):
+            assert p.stdout is not None
+            while not {"started", "zenoh_links"} <= {e["event"] for e in seen[k]}:
+                line = p.stdout.readline()
+                assert line, f"bridge {k} ended early: {seen[k]}"
+                seen[k].append(json.loads(line))
+        zid = {k: seen[k][0]["zid"] for k in seen}
+        for k, other in ((1, 2), (2, 1)):
+            links = next(e for e in seen[k] if e["event"] == "zenoh_links")["links"]
+            assert zid[other] in [peer for peer, _, _ in links]
+            own = (a, b)[k - 1].address
+            assert all(local.startswith(f"tcp/{own}:") for _, local, _ in links)
+    finally:
+        for p in procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        codes = [p.wait(timeout=30) for p in procs]
+        for p in procs:
+            if p.stdout is not None:
+                p.stdout.close()
+        ns.remove(topo)
+    assert codes == [0, 0, 0]
+    assert ours() == []
