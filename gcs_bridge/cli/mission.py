@@ -13,7 +13,7 @@ import sys
 import time
 from typing import Any
 
-from gcs_bridge.cli.common import count, fail, positive
+from gcs_bridge.cli.common import count, fail, positive, warn
 from gcs_bridge.mavlink.codec import (
     GCS_COMPONENT_ID,
     GCS_SYSTEM_ID,
@@ -174,6 +174,11 @@ def run_upload(args: Any) -> int:
         mission = load(args.file)
     except MissionFileError as exc:
         return fail(args, str(exc), 2)
+    left = [f"{len(part)} {name} item(s)" for name, part in
+            (("geofence", mission.fence), ("rally point", mission.rally)) if part]
+    if left:
+        warn(f"{args.file}: the plan's {' and '.join(left)} are not uploaded "
+             "(the mission only)")
     opened = _open(args)
     if isinstance(opened, int):
         return opened

@@ -15,7 +15,10 @@ Conventions:
 
 - ``.plan``: ``mission.version`` 2, ``SimpleItem`` items only (complex survey
   items must be converted in QGroundControl first), ``plannedHomePosition``
-  holds the home.
+  holds the home; ``geoFence`` and ``rallyPoints`` are read as fence and
+  rally items. A DO_JUMP names its target by ``doJumpId``.
+- DO_JUMP targets: in memory the 0-based index in ``items``; in a WPL file with
+  a home row and on ArduPilot one more (the home row counts).
 - WPL: row 0 is home (QGroundControl and ArduPilot write it so; MAVProxy's
   ``wp save`` on ArduPilot too); rows 1.. are the items. Pass
   ``home_row=False`` for a file whose first row is already a mission item.
@@ -30,7 +33,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -55,8 +58,25 @@ class MissionFileError(ValueError):
 
 @dataclass(frozen=True)
 class MissionFile:
+    """A mission as a file holds it. DO_JUMP's param1 is the 0-based index of
+    its target in `items` (PX4's seq); files and vehicles number otherwise,
+    and the readers and writers convert. `fence` and `rally` are a plan's
+    geofence and rally points as MAVLink items (mission types 1 and 2)."""
+
     items: tuple[MissionItem, ...]
     home: Home | None = None
+    fence: tuple[MissionItem, ...] = ()
+    rally: tuple[MissionItem, ...] = ()
+
+
+DO_JUMP = int(mavlink2.MAV_CMD_DO_JUMP)
+
+
+def shift_jumps(items: Sequence[MissionItem], by: int) -> tuple[MissionItem, ...]:
+    """`items` with every DO_JUMP target moved by `by` (a home item added or removed)."""
+    return tuple(
+        replace(it, param1=it.param1 + by) if it.command == DO_JUMP else it for it in items
+    )
 
 
 # --- number formatting ------------------------------------------------------------
@@ -135,7 +155,8 @@ def read_plan(text: str, source: str = "<plan>") -> MissionFile:
     raw_items = mission.get("items")
     if not isinstance(raw_items, list):
         raise MissionFileError(f"{source}: mission.items must be a list")
-    items = []
+    items: list[MissionItem] = []
+    jump_ids: dict[int, int] = {}  # doJumpId -> index
     for i, it in enumerate(raw_items):
         where = f"{source}: mission.items[{i}]"
         if not isinstance(it, dict) or it.get("type") != "SimpleItem":
@@ -154,11 +175,71 @@ def read_plan(text: str, source: str = "<plan>") -> MissionFile:
             items.append(_item_from_file(frame, command, values, auto))
         except ValueError as exc:
             raise MissionFileError(f"{where}: {exc}") from exc
+        jump_id = it.get("doJumpId", i + 1)
+        if not isinstance(jump_id, int) or jump_id in jump_ids:
+            raise MissionFileError(f"{where}.doJumpId: must be a whole number of its own")
+        jump_ids[jump_id] = i
+    # QGroundControl's rule (MissionController::_loadJsonMissionFileV2): a
+    # DO_JUMP's param1 in a plan names its target's doJumpId.
+    for i, it in enumerate(items):
+        if it.command == DO_JUMP:
+            target = jump_ids.get(round(it.param1))
+            if target is None:
+                raise MissionFileError(f"{source}: mission.items[{i}]: DO_JUMP to doJumpId "
+                                       f"{it.param1:g}, which no item has")
+            items[i] = replace(it, param1=float(target))
     home = mission.get("plannedHomePosition")
     home_t: Home | None = None
     if isinstance(home, list) and len(home) == 3 and all(isinstance(h, int | float) for h in home):
         home_t = (float(home[0]), float(home[1]), float(home[2]))
-    return MissionFile(tuple(items), home_t)
+    return MissionFile(tuple(items), home_t, _read_fence(doc, source), _read_rally(doc, source))
+
+
+def _latlon(v: Any, where: str) -> tuple[int, int]:
+    if not (isinstance(v, list) and len(v) >= 2 and all(isinstance(c, int | float) for c in v[:2])):
+        raise MissionFileError(f"{where}: expected [latitude, longitude]")
+    return round(v[0] * 1e7), round(v[1] * 1e7)
+
+
+def _read_fence(doc: dict[str, Any], source: str) -> tuple[MissionItem, ...]:
+    """QGroundControl's geoFence (polygons of vertices, circles) as the MAVLink
+    fence items it uploads: one NAV_FENCE_POLYGON_VERTEX_* per vertex with the
+    vertex count in param1, one NAV_FENCE_CIRCLE_* per circle with its radius."""
+    fence = doc.get("geoFence") or {}
+    if not isinstance(fence, dict):
+        raise MissionFileError(f"{source}: geoFence must be an object")
+    out: list[MissionItem] = []
+    for k, poly in enumerate(fence.get("polygons") or []):
+        where = f"{source}: geoFence.polygons[{k}]"
+        vertices = poly.get("polygon") if isinstance(poly, dict) else None
+        if not isinstance(vertices, list) or len(vertices) < 3:
+            raise MissionFileError(f"{where}.polygon: at least 3 vertices")
+        command = 5001 if poly.get("inclusion", True) else 5002  # ..._INCLUSION / _EXCLUSION
+        for j, v in enumerate(vertices):
+            x, y = _latlon(v, f"{where}.polygon[{j}]")
+            out.append(MissionItem(command=command, frame=5, param1=len(vertices), x=x, y=y))
+    for k, circle in enumerate(fence.get("circles") or []):
+        where = f"{source}: geoFence.circles[{k}]"
+        c = circle.get("circle") if isinstance(circle, dict) else None
+        if not isinstance(c, dict) or not isinstance(c.get("radius"), int | float):
+            raise MissionFileError(f"{where}.circle: expected center and radius")
+        x, y = _latlon(c.get("center"), f"{where}.circle.center")
+        command = 5003 if circle.get("inclusion", True) else 5004
+        out.append(MissionItem(command=command, frame=5, param1=float(c["radius"]), x=x, y=y))
+    return tuple(out)
+
+
+def _read_rally(doc: dict[str, Any], source: str) -> tuple[MissionItem, ...]:
+    rally = doc.get("rallyPoints") or {}
+    if not isinstance(rally, dict):
+        raise MissionFileError(f"{source}: rallyPoints must be an object")
+    out = []
+    for k, point in enumerate(rally.get("points") or []):
+        where = f"{source}: rallyPoints.points[{k}]"
+        x, y = _latlon(point, where)
+        alt = point[2] if len(point) > 2 and isinstance(point[2], int | float) else 0.0
+        out.append(MissionItem(command=5100, frame=6, x=x, y=y, z=float(alt)))  # NAV_RALLY_POINT
+    return tuple(out)
 
 
 def write_plan(
@@ -174,7 +255,7 @@ def write_plan(
     reads it as `hoverSpeed` for multirotors and `cruiseSpeed` for planes (its
     time and distance estimates); without it, QGroundControl's defaults."""
     items = []
-    for i, it in enumerate(mission.items):
+    for i, it in enumerate(shift_jumps(mission.items, 1)):  # index -> doJumpId (i + 1)
         lat, lon = _xy_out(it)
         items.append(
             {
@@ -200,10 +281,30 @@ def write_plan(
             "plannedHomePosition": list(home),
             "items": items,
         },
-        "geoFence": {"version": 2, "circles": [], "polygons": []},
-        "rallyPoints": {"version": 2, "points": []},
+        "geoFence": _write_fence(mission.fence),
+        "rallyPoints": {"version": 2, "points": [
+            [*_xy_out(r), _f32_out(r.z)] for r in mission.rally
+        ]},
     }
     return json.dumps(doc, indent=2) + "\n"
+
+
+def _write_fence(fence: Sequence[MissionItem]) -> dict[str, Any]:
+    polygons: list[dict[str, Any]] = []
+    circles: list[dict[str, Any]] = []
+    k = 0
+    while k < len(fence):
+        it = fence[k]
+        if it.command in (5003, 5004):
+            circles.append({"circle": {"center": list(_xy_out(it)), "radius": it.param1},
+                            "inclusion": it.command == 5003, "version": 1})
+            k += 1
+            continue
+        n = max(1, round(it.param1))  # a polygon's vertices, each carrying the count
+        polygons.append({"inclusion": it.command == 5001, "version": 1,
+                         "polygon": [list(_xy_out(v)) for v in fence[k:k + n]]})
+        k += n
+    return {"version": 2, "circles": circles, "polygons": polygons}
 
 
 def _guess_home(items: Sequence[MissionItem]) -> Home:
@@ -242,7 +343,7 @@ def read_wpl(text: str, source: str = "<wpl>", *, home_row: bool = True) -> Miss
     if home_row and rows:
         h = rows[0]
         home = (float(f"{h.lat:.7f}"), float(f"{h.lon:.7f}"), h.z)
-        return MissionFile(tuple(rows[1:]), home)
+        return MissionFile(shift_jumps(rows[1:], -1), home)  # jumps count the home row
     return MissionFile(tuple(rows))
 
 
@@ -260,7 +361,7 @@ def write_wpl(mission: MissionFile, *, home_row: bool = True) -> str:
                 current=True,
             )
         )
-    rows.extend(mission.items)
+    rows.extend(shift_jumps(mission.items, 1) if home_row else mission.items)
     out = [WPL_HEADER]
     for i, it in enumerate(rows):
         x, y = _xy_out(it)
@@ -324,9 +425,12 @@ def home_item(home: Home) -> MissionItem:
 
 
 def to_vehicle(mission: MissionFile, autopilot: int | None) -> tuple[MissionItem, ...]:
-    """Items as uploaded: ArduPilot's seq 0 is home, so the home goes first there."""
+    """Items as uploaded: ArduPilot's seq 0 is home, so the home goes first
+    there and every DO_JUMP target moves by one (QGroundControl's
+    PlanManager::writeMissionItems does the same the other way for PX4)."""
     if autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA:
-        return (home_item(mission.home or _guess_home(mission.items)), *mission.items)
+        home = home_item(mission.home or _guess_home(mission.items))
+        return (home, *shift_jumps(mission.items, 1))
     return mission.items
 
 
@@ -334,7 +438,8 @@ def from_vehicle(items: Sequence[MissionItem], autopilot: int | None) -> Mission
     """A downloaded mission as a file: ArduPilot's item 0 becomes the home."""
     if autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA and items:
         h = items[0]
-        return MissionFile(tuple(items[1:]), (float(f"{h.lat:.7f}"), float(f"{h.lon:.7f}"), h.z))
+        home = (float(f"{h.lat:.7f}"), float(f"{h.lon:.7f}"), h.z)
+        return MissionFile(shift_jumps(items[1:], -1), home)
     return MissionFile(tuple(items))
 
 

@@ -196,3 +196,76 @@ def test_ardupilot_home_convention() -> None:
     assert (ap[0].lat, ap[0].lon) == pytest.approx(m.home[:2])  # type: ignore[index]
     assert from_vehicle(ap, 3) == m
     assert from_vehicle(m.items, 12) == MissionFile(m.items)
+
+
+def qgc_plan(items: list[dict[str, object]], **extra: object) -> str:
+    return json.dumps({
+        "fileType": "Plan", "version": 1, "groundStation": "QGroundControl",
+        "mission": {"version": 2, "firmwareType": 12, "vehicleType": 2,
+                    "plannedHomePosition": [47.3977, 8.5456, 488.0], "items": items},
+        **extra,
+    })
+
+
+def simple(command: int, jump_id: int, p1: float = 0.0) -> dict[str, object]:
+    return {"type": "SimpleItem", "command": command, "frame": 3, "doJumpId": jump_id,
+            "autoContinue": True, "params": [p1, 0, 0, None, 47.3978, 8.5457, 30]}
+
+
+def test_do_jump_targets_follow_qgroundcontrol() -> None:
+    """QGroundControl's rule (MissionController::_loadJsonMissionFileV2): a plan's
+    DO_JUMP param1 is its target's doJumpId; on a vehicle it is the target's
+    seq, which counts the home item on ArduPilot (PlanManager::writeMissionItems
+    subtracts one for PX4, which gets no home item)."""
+    from gcs_bridge.mavlink.files import from_vehicle, to_vehicle
+
+    # doJumpIds need not be consecutive (complex items take several)
+    text = qgc_plan([simple(22, 1), simple(16, 2), simple(16, 5), simple(177, 6, p1=5)])
+    m = read_plan(text)
+    jump = m.items[3]
+    assert jump.command == 177 and jump.param1 == 2  # the index of the doJumpId-5 item
+    assert to_vehicle(m, 12)[3].param1 == 2  # PX4: seq 2
+    ap = to_vehicle(m, 3)
+    assert ap[4].param1 == 3 and ap[3].command == 16  # ArduPilot: seq 3, home at 0
+    assert from_vehicle(ap, 3).items == m.items
+    # written back: doJumpIds are 1.. in order, and the jump names the right one
+    again = json.loads(write_plan(m))["mission"]["items"]
+    assert again[3]["params"][0] == again[2]["doJumpId"] == 3
+    assert read_plan(write_plan(m)).items == m.items
+    # WPL's rows count the home row, as ArduPilot's seq
+    rows = write_wpl(m).splitlines()
+    assert rows[4 + 1].split("\t")[3:5] == ["177", "3.0"]
+    assert read_wpl(write_wpl(m)).items == m.items
+
+
+def test_do_jump_to_a_missing_doJumpId_is_an_error() -> None:
+    with pytest.raises(MissionFileError, match=r"mission.items\[1\]: DO_JUMP to doJumpId 9"):
+        read_plan(qgc_plan([simple(16, 1), simple(177, 2, p1=9)]))
+
+
+def test_geofence_and_rally_points_are_read_and_written() -> None:
+    """QGroundControl's geoFence and rallyPoints as the MAVLink items it uploads
+    (one NAV_FENCE_POLYGON_VERTEX_* per vertex, count in param1; circles with
+    their radius; NAV_RALLY_POINT)."""
+    fence = {"version": 2, "circles": [
+        {"circle": {"center": [47.39, 8.54], "radius": 150.0}, "inclusion": False, "version": 1}
+    ], "polygons": [{"inclusion": True, "version": 1,
+                     "polygon": [[47.39, 8.54], [47.40, 8.54], [47.40, 8.55]]}]}
+    rally = {"version": 2, "points": [[47.395, 8.545, 20.0]]}
+    m = read_plan(qgc_plan([simple(16, 1)], geoFence=fence, rallyPoints=rally))
+    assert [(f.command, f.param1) for f in m.fence] == [(5001, 3)] * 3 + [(5004, 150.0)]
+    assert (m.fence[1].x, m.fence[1].y) == (474_000_000, 85_400_000)
+    assert [(r.command, r.x, r.y, r.z) for r in m.rally] == [(5100, 473_950_000, 85_450_000, 20.0)]
+    back = read_plan(write_plan(m))
+    assert (back.fence, back.rally) == (m.fence, m.rally)
+
+
+def test_upload_says_what_it_leaves_out(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from gcs_bridge.cli import main
+
+    plan = tmp_path / "f.plan"
+    plan.write_text(qgc_plan([simple(16, 1)], rallyPoints={"version": 2,
+                                                          "points": [[47.39, 8.54, 20]]}))
+    main(["upload", "udpin:127.0.0.1:0", str(plan), "--timeout", "0.2"])
+    err = capsys.readouterr().err
+    assert "the plan's 1 rally point item(s) are not uploaded" in err
