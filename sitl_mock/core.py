@@ -21,6 +21,18 @@ every 5 s; ATTITUDE and GPS_RAW_INT are off unless requested. All streams are
 phase-aligned so one wake-up serves them all. MISSION_ITEM_REACHED is sent on
 each arrival, MISSION_CURRENT also whenever the current item changes.
 
+Missions: `sitl_mock.mission` accepts and stores what PX4 does (frames,
+commands, capacity, fence and rally points) and answers a refused item with a
+STATUSTEXT beside the error ACK. The model flies (`EXECUTED`) waypoints with
+their hold time and acceptance radius, NAV_LOITER_TIME (hold param1 s),
+NAV_LOITER_UNLIM (stays), take-off, land, RTL, DO_CHANGE_SPEED (param2 m/s
+becomes the cruise speed for the rest of the mission; <= 0 restores
+MPC_XY_CRUISE) and DO_JUMP (param1 target, taken param2 times, as PX4's
+navigator/mission_base.cpp `getNonJumpItem`); every other accepted item is
+stored, downloaded and passed over at once (MISSION_ITEM_REACHED sent), as
+PX4 "reaches" its DO_* commands (navigator/mission_block.cpp). Items are
+flown from what PX4 keeps of them (`px4_readback`).
+
 Commands (COMMAND_LONG or COMMAND_INT), each answered by COMMAND_ACK:
 ARM_DISARM 400, NAV_TAKEOFF 22, DO_SET_MODE 176 (PX4 custom AUTO.* modes, or
 base mode with AUTO_ENABLED and no custom flag = mission), MISSION_START 300,
@@ -78,7 +90,7 @@ from planners.geo import Origin, geodetic_to_local
 from planners.model import Fault, FaultType, Level, Scenario
 from sitl_mock import telemetry as tm
 from sitl_mock import vehicle as vm
-from sitl_mock.mission import MissionItem, MissionServer
+from sitl_mock.mission import MissionItem, MissionServer, Refusal, px4_readback
 
 logger = logging.getLogger(__name__)
 
@@ -105,6 +117,23 @@ DEFAULT_INTERVALS: dict[int, float] = {
     M.MAVLINK_MSG_ID_GPS_RAW_INT: 0.0,
 }
 STEP_WHILE_FLYING_S = 0.1  # model steps between telemetry while airborne keep arrivals timely
+
+# Mission commands the model executes; every other accepted item is stored and
+# passed over (vm.Command.SKIP). VTOL take-off/landing fly as a multicopter's,
+# LOITER_TO_ALT as a waypoint (a multicopter climbs there, no circling).
+EXECUTED: dict[int, vm.Command] = {
+    M.MAV_CMD_NAV_WAYPOINT: vm.Command.WAYPOINT,
+    M.MAV_CMD_NAV_LOITER_UNLIM: vm.Command.LOITER_UNLIM,
+    M.MAV_CMD_NAV_LOITER_TIME: vm.Command.LOITER_TIME,
+    M.MAV_CMD_NAV_RETURN_TO_LAUNCH: vm.Command.RETURN_TO_LAUNCH,
+    M.MAV_CMD_NAV_LAND: vm.Command.LAND,
+    M.MAV_CMD_NAV_TAKEOFF: vm.Command.TAKEOFF,
+    M.MAV_CMD_NAV_LOITER_TO_ALT: vm.Command.WAYPOINT,
+    M.MAV_CMD_NAV_VTOL_TAKEOFF: vm.Command.TAKEOFF,
+    M.MAV_CMD_NAV_VTOL_LAND: vm.Command.LAND,
+    M.MAV_CMD_DO_JUMP: vm.Command.DO_JUMP,
+    M.MAV_CMD_DO_CHANGE_SPEED: vm.Command.CHANGE_SPEED,
+}
 
 
 # PX4 parameter name -> (VehicleParams field it sets, MAV_PARAM_TYPE). Enough for
@@ -446,13 +475,13 @@ class VehicleCore:
 
     # -- mission --------------------------------------------------------------------
 
-    def _position_check(self, item: MissionItem) -> int | None:
-        if item.x == 0 and item.y == 0 and item.command in (21, 22):
+    def _position_check(self, item: MissionItem) -> Refusal | None:
+        if item.x == 0 and item.y == 0 and item.command in (21, 22, 84, 85):
             return None  # take-off or land "here"
         x, y = geodetic_to_local(item.x / 1e7, item.y / 1e7, self.config.origin)
         if math.hypot(x - self.state.home[0], y - self.state.home[1]) > \
                 self.config.max_mission_distance_m:
-            return int(M.MAV_MISSION_INVALID_PARAM5_X)
+            return Refusal(int(M.MAV_MISSION_INVALID_PARAM5_X), "too far from home")
         return None
 
     def _commit_mission(self, items: tuple[MissionItem, ...]) -> None:
@@ -462,19 +491,33 @@ class VehicleCore:
         self.mission.current = self.state.current
         logger.info("uav %d: mission of %d items in force", self.sysid, len(wps))
 
-    def _to_waypoint(self, it: MissionItem) -> vm.Waypoint:
-        cmd = vm.Command(it.command)
+    def _to_waypoint(self, item: MissionItem) -> vm.Waypoint:
+        # Flown from what PX4 keeps of the item (its navigator sees only that):
+        # the int16 jump target, the hold time, the frame's altitude reference.
+        it = px4_readback(item)
+        cmd = EXECUTED.get(it.command, vm.Command.SKIP)
+        if cmd is vm.Command.DO_JUMP:
+            return vm.Waypoint(cmd, None, None, 0.0, jump_to=int(it.param1),
+                               repeat=int(it.param2))
+        if cmd is vm.Command.CHANGE_SPEED:
+            speed = it.param2 if math.isfinite(it.param2) and it.param2 > 0 else None
+            return vm.Waypoint(cmd, None, None, 0.0, speed_mps=speed)
+        if cmd is vm.Command.SKIP:
+            return vm.Waypoint(cmd, None, None, 0.0)
         if it.frame == M.MAV_FRAME_MISSION or (it.x == 0 and it.y == 0 and it.command != 16):
             x = y = None
         else:
             x, y = geodetic_to_local(it.x / 1e7, it.y / 1e7, self.config.origin)
         alt = it.z - self.config.origin[2] if it.frame == M.MAV_FRAME_GLOBAL_INT else it.z
-        hold = it.param1 if cmd is vm.Command.WAYPOINT and math.isfinite(it.param1) else 0.0
-        acc = it.param2 if cmd is vm.Command.WAYPOINT and math.isfinite(it.param2) else 0.0
+        # MissionBlock::get_time_inside: waypoints (multicopter) and loiter-time hold.
+        timed = it.command in (M.MAV_CMD_NAV_WAYPOINT, M.MAV_CMD_NAV_LOITER_TIME)
+        hold = it.param1 if timed and math.isfinite(it.param1) else 0.0
+        acc = it.param2 if it.command == M.MAV_CMD_NAV_WAYPOINT and math.isfinite(it.param2) \
+            else 0.0
         return vm.Waypoint(cmd, x, y, alt, max(0.0, hold), max(0.0, acc))
 
-    def _set_current(self, seq: int) -> None:
-        self.state = vm.set_current(self.state, seq)
+    def _set_current(self, seq: int, *, reset_jumps: bool = False) -> None:
+        self.state = vm.set_current(self.state, seq, reset_jumps=reset_jumps)
         self.mission.current = seq
 
     # -- commands -------------------------------------------------------------------
@@ -574,7 +617,7 @@ class VehicleCore:
             seq = self.state.current  # -1: keep the item (param2 may reset)
         if not 0 <= seq < len(self.state.mission):
             return int(M.MAV_RESULT_DENIED)
-        self._set_current(seq)
+        self._set_current(seq, reset_jumps=math.isfinite(p[1]) and p[1] > 0.5)  # PX4's param2
         extra.append(tm.mission_current(self.state, self._started))
         return int(M.MAV_RESULT_ACCEPTED)
 

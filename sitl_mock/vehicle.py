@@ -46,12 +46,24 @@ class FaultCause(Enum):
 
 
 class Command(Enum):
-    """The mission item commands the model flies (MAV_CMD values)."""
+    """What the model does with a mission item (MAV_CMD values, SKIP aside)."""
 
+    SKIP = 0  # stored and passed over at once, as PX4 "reaches" its DO_* commands
     WAYPOINT = 16
+    LOITER_UNLIM = 17  # fly there and stay: never reached
+    LOITER_TIME = 19  # fly there, hold `hold_s`, go on
     RETURN_TO_LAUNCH = 20
     LAND = 21
     TAKEOFF = 22
+    DO_JUMP = 177
+    CHANGE_SPEED = 178
+
+
+# PX4 gives up resolving a chain of DO_JUMPs after this many
+# (MissionBase::getNonJumpItem, MAX_JUMP_ITERATION in navigator/mission_base.h).
+MAX_JUMP_ITERATION = 10
+INSTANT = frozenset({Command.SKIP, Command.CHANGE_SPEED})
+_MAX_INSTANT_PER_STEP = 64  # bounds a substep over a mission of DO_* items only
 
 
 @dataclass(frozen=True)
@@ -62,8 +74,11 @@ class Waypoint:
     x: float | None
     y: float | None
     alt: float  # metres above home
-    hold_s: float = 0.0  # NAV_WAYPOINT param1
+    hold_s: float = 0.0  # NAV_WAYPOINT / NAV_LOITER_TIME param1
     accept_radius_m: float = 0.0  # NAV_WAYPOINT param2; 0 means the default
+    speed_mps: float | None = None  # DO_CHANGE_SPEED param2; None: back to the default
+    jump_to: int = -1  # DO_JUMP param1: the target seq
+    repeat: int = 0  # DO_JUMP param2: how many times the jump is taken
 
 
 @dataclass(frozen=True)
@@ -109,6 +124,8 @@ class VehicleState:
     mission: tuple[Waypoint, ...] = ()
     current: int = 0  # mission item being flown
     mission_done: bool = False
+    jumps_done: tuple[int, ...] = ()  # per item: DO_JUMPs taken (PX4's do_jump_current_count)
+    speed_mps: float | None = None  # cruise speed set by DO_CHANGE_SPEED (mission mode)
     hold_until: float | None = None  # time the current waypoint's hold ends
     hold_point: tuple[float, float, float] | None = None
     energy_m: float = 10_000.0
@@ -189,16 +206,21 @@ def set_mission(state: VehicleState, items: tuple[Waypoint, ...]) -> VehicleStat
     mode = state.mode
     if not items and mode is Mode.MISSION:
         mode = Mode.HOLD if not state.landed else Mode.READY
+    # A new mission starts with fresh jump counters and the default speed (PX4
+    # resets the cruise speed when the mission is activated).
     return replace(
         state, mission=items, current=0, mission_done=False, hold_until=None, mode=mode,
         hold_point=_here(state) if mode is Mode.HOLD else state.hold_point,
+        jumps_done=(0,) * len(items), speed_mps=None,
     )
 
 
-def set_current(state: VehicleState, seq: int) -> VehicleState:
+def set_current(state: VehicleState, seq: int, *, reset_jumps: bool = False) -> VehicleState:
+    """Make `seq` the current item (`reset_jumps`: DO_SET_MISSION_CURRENT param2)."""
     if not 0 <= seq < len(state.mission):
         raise ValueError(f"mission item {seq} out of range 0..{len(state.mission) - 1}")
-    return replace(state, current=seq, mission_done=False, hold_until=None)
+    jumps = (0,) * len(state.mission) if reset_jumps else state.jumps_done
+    return replace(state, current=seq, mission_done=False, hold_until=None, jumps_done=jumps)
 
 
 def set_mode(state: VehicleState, mode: Mode) -> VehicleState:
@@ -339,15 +361,67 @@ def _rtl_target(w: _Work, p: VehicleParams) -> Target | None:
     return (hx, hy, 0.0)
 
 
+def _resolve(
+    mission: tuple[Waypoint, ...], jumps: tuple[int, ...], index: int, *, consume: bool
+) -> tuple[int | None, tuple[int, ...]]:
+    """The first item from `index` that is not a DO_JUMP, following jumps as PX4's
+    `MissionBase::getNonJumpItem` (navigator/mission_base.cpp): a jump whose
+    count is below its repeat count is taken (and counted when `consume`),
+    otherwise passed over; None when that runs off the mission, hits a bad
+    target or does not settle within MAX_JUMP_ITERATION jumps."""
+    counts = list(jumps) + [0] * (len(mission) - len(jumps))
+    for _ in range(MAX_JUMP_ITERATION):
+        if not 0 <= index < len(mission):
+            return None, tuple(counts)
+        item = mission[index]
+        if item.command is not Command.DO_JUMP:
+            return index, tuple(counts)
+        if not 0 <= item.jump_to < len(mission):
+            return None, tuple(counts)
+        if counts[index] < item.repeat:
+            if consume:
+                counts[index] += 1
+            index = item.jump_to
+        else:
+            index += 1
+    return None, tuple(counts)
+
+
+def _finish(w: _Work) -> None:
+    """Mission complete: PX4 stays in mission mode, loiters at the end and
+    resets the jump counters (MissionBase::advance_mission)."""
+    s = w.s
+    w.s = replace(s, current=len(s.mission) - 1, mission_done=True, hold_until=None,
+                  hold_point=_here(s), jumps_done=(0,) * len(s.mission))
+
+
 def _mission_target(
     w: _Work, p: VehicleParams, t: float
 ) -> Target | None:
+    for _ in range(_MAX_INSTANT_PER_STEP):
+        s = w.s
+        if s.mission_done or s.current >= len(s.mission):
+            if s.landed:
+                return None
+            return s.hold_point or _here(s)
+        item = s.mission[s.current]
+        if item.command is Command.DO_JUMP:
+            # Current by a set-current or a new mission: follow it without
+            # counting it, as PX4's loadCurrentMissionItem does.
+            nxt, _ = _resolve(s.mission, s.jumps_done, s.current, consume=False)
+            if nxt is None:
+                _finish(w)
+            else:
+                w.s = replace(s, current=nxt)
+            continue
+        if item.command not in INSTANT:
+            break
+        if item.command is Command.CHANGE_SPEED:
+            w.s = replace(s, speed_mps=item.speed_mps)  # navigator: param2 <= 0 resets
+        _reached(w)
+    else:
+        return w.s.hold_point or _here(w.s)  # more DO_* items next substep
     s = w.s
-    if s.mission_done or s.current >= len(s.mission):
-        if s.landed:
-            return None
-        return s.hold_point or _here(s)
-    item = s.mission[s.current]
     if item.command is Command.RETURN_TO_LAUNCH:
         tgt = _rtl_target(w, p)
         if not w.s.armed:  # touched down at home
@@ -368,12 +442,14 @@ def _mission_target(
             _reached(w)
             return _here(w.s)
         return (s.x, s.y, item.alt)
-    # WAYPOINT: climb off the ground before going anywhere.
+    # WAYPOINT, LOITER_*: climb off the ground before going anywhere.
     if s.alt < 1.0:
         return (s.x, s.y, max(item.alt, 1.5))
     radius = item.accept_radius_m or p.accept_radius_m
     dist = math.hypot(tx - s.x, ty - s.y)
     if dist <= radius and abs(item.alt - s.alt) <= max(1.0, radius):
+        if item.command is Command.LOITER_UNLIM:
+            return (tx, ty, item.alt)  # PX4: is_mission_item_reached is false for ever
         if item.hold_s > 0:
             if s.hold_until is None:
                 w.s = replace(s, hold_until=t + item.hold_s)
@@ -387,13 +463,11 @@ def _mission_target(
 def _reached(w: _Work) -> None:
     s = w.s
     w.events.append(ItemReached(s.current))
-    nxt = s.current + 1
-    if nxt >= len(s.mission):
-        # Mission complete: PX4 stays in mission mode and loiters at the end.
-        w.s = replace(s, current=len(s.mission) - 1, mission_done=True, hold_until=None,
-                      hold_point=_here(s))
+    nxt, jumps = _resolve(s.mission, s.jumps_done, s.current + 1, consume=True)
+    if nxt is None:
+        _finish(w)
     else:
-        w.s = replace(s, current=nxt, hold_until=None)
+        w.s = replace(s, current=nxt, hold_until=None, jumps_done=jumps)
 
 
 def _move(
@@ -403,8 +477,10 @@ def _move(
     tx, ty, talt = target
     dx, dy = tx - s.x, ty - s.y
     dist = math.hypot(dx, dy)
-    # Horizontal: desired speed slows down to stop at the target.
-    v_des = min(p.cruise_speed_mps, math.sqrt(2.0 * p.max_accel_mps2 * dist), dist / h)
+    # Horizontal: desired speed slows down to stop at the target. A mission's
+    # DO_CHANGE_SPEED replaces the cruise speed while the mission flies.
+    cruise = s.speed_mps if s.speed_mps and s.mode is Mode.MISSION else p.cruise_speed_mps
+    v_des = min(cruise, math.sqrt(2.0 * p.max_accel_mps2 * dist), dist / h)
     speed = s.speed
     heading = s.heading
     if dist > 1e-6:

@@ -110,7 +110,8 @@ def test_lost_final_ack_is_repeated_on_the_repeated_last_item() -> None:
 
 @pytest.mark.parametrize(("bad", "code"), [
     (item(1, 47.4, 8.5, 20, frame=M.MAV_FRAME_LOCAL_NED), M.MAV_MISSION_UNSUPPORTED_FRAME),
-    (item(1, 47.4, 8.5, 20, frame=M.MAV_FRAME_GLOBAL_RELATIVE_ALT),
+    # PX4 takes frames 0/3/5/6 in MISSION_ITEM_INT, not terrain-relative ones.
+    (item(1, 47.4, 8.5, 20, frame=M.MAV_FRAME_GLOBAL_TERRAIN_ALT_INT),
      M.MAV_MISSION_UNSUPPORTED_FRAME),
     (item(1, 47.4, 8.5, 20, command=M.MAV_CMD_NAV_LOITER_TURNS), M.MAV_MISSION_UNSUPPORTED),
     (item(1, 95.0, 8.5, 20), M.MAV_MISSION_INVALID_PARAM5_X),
@@ -145,14 +146,14 @@ def test_abandoned_upload_times_out_cancelled_and_keeps_old_mission() -> None:
 
 def test_too_many_items_is_no_space() -> None:
     g = new()
-    r = g.send(M.MAVLink_mission_count_message(1, 1, 10_000, 0))
+    r = g.send(M.MAVLink_mission_count_message(1, 1, 10_001, 0))  # PX4 SITL holds 10000
     assert [a.type for a in of(r, "MISSION_ACK")] == [M.MAV_MISSION_NO_SPACE]
 
 
 def test_mission_types() -> None:
     g = new()
     r = g.send(M.MAVLink_mission_count_message(1, 1, 3, M.MAV_MISSION_TYPE_FENCE))
-    assert [a.type for a in of(r, "MISSION_ACK")] == [M.MAV_MISSION_UNSUPPORTED]
+    assert [q.mission_type for q in of(r, "MISSION_REQUEST_INT")] == [M.MAV_MISSION_TYPE_FENCE]
     r = g.send(M.MAVLink_mission_count_message(1, 1, 0, M.MAV_MISSION_TYPE_RALLY))
     assert [a.type for a in of(r, "MISSION_ACK")] == [M.MAV_MISSION_ACCEPTED]
     r = g.send(M.MAVLink_mission_count_message(1, 1, 1, 7))
