@@ -5,7 +5,9 @@ id I and sends its telemetry to the ground station at UDP
 `gcs_host:(base_port + I)`, base_port 14540 by default, so a ground station on
 that address listens with `udpin:<gcs_host>:<base_port + I>` (pymavlink; MAVSDK
 writes `udpin://<gcs_host>:<port>`). PX4 SITL instance i has system id 1 + i and
-sends its API link to 14540 + i: the same numbers for I = i + 1.
+sends its API link to 14540 + i: the same numbers for I = i + 1. Vehicles with
+the ArduPilot personality keep this layout (ArduPilot SITL's own is TCP
+5760 + 10 N, forwarded by MAVProxy to UDP 14550 + 10 N; see docs/mock.md).
 
 Addresses: every vehicle socket is bound to `host` (default 127.0.0.1; may be a
 wildcard such as 0.0.0.0 to be reachable from other machines), on port

@@ -14,6 +14,12 @@ ground stations (MAVSDK, QGroundControl) decode flight modes and choose their
 mission-start sequence from the autopilot type; with GENERIC they could not
 show or set the mode.
 
+Personality: this module is PX4 (everything below). `VehicleConfig(...,
+autopilot="ardupilot")` makes `VehicleCore(config)` an ArduPilot Copter
+instead (`sitl_mock.ardupilot.CopterCore`, a subclass overriding the hooks
+where the two differ: heartbeat, mission store and numbering, modes,
+commands, parameters); streams, telemetry, faults and signing are shared.
+
 Streams (intervals in simulated seconds, changeable by SET_MESSAGE_INTERVAL):
 HEARTBEAT, SYS_STATUS, BATTERY_STATUS, EXTENDED_SYS_STATE and MISSION_CURRENT
 at 1 Hz, GLOBAL_POSITION_INT and LOCAL_POSITION_NED at 5 Hz, HOME_POSITION
@@ -80,9 +86,9 @@ import hashlib
 import logging
 import math
 import struct
-from collections.abc import Callable, Iterable
+from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any
+from typing import Any, Literal, cast, get_args
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -90,7 +96,7 @@ from planners.geo import Origin, geodetic_to_local
 from planners.model import Fault, FaultType, Level, Scenario
 from sitl_mock import telemetry as tm
 from sitl_mock import vehicle as vm
-from sitl_mock.mission import MissionItem, MissionServer, Refusal, px4_readback
+from sitl_mock.mission import MissionItem, MissionServer, MissionStore, Refusal, px4_readback
 
 logger = logging.getLogger(__name__)
 
@@ -148,6 +154,34 @@ PARAMS: dict[str, tuple[str | None, int]] = {
 }
 
 
+# Which autopilot a mock vehicle behaves as (see the module docstring).
+Autopilot = Literal["px4", "ardupilot"]
+AUTOPILOTS: tuple[str, ...] = get_args(Autopilot)
+
+
+@dataclass(frozen=True)
+class CopterParams:
+    """ArduPilot Copter settings of a vehicle with `autopilot="ardupilot"` (PX4 ignores them).
+
+    `prearm_s` is not an ArduPilot parameter: ArduPilot refuses to arm until its
+    pre-arm checks pass (EKF converged, GPS, ...), which in SITL takes a few
+    seconds after boot; the mock refuses for this many simulated seconds.
+    `disarm_delay_s` is DISARM_DELAY (default 10, 0 disables auto-disarm),
+    `auto_options` AUTO_OPTIONS (bit 0: allow arming in AUTO, bit 1: take off
+    in AUTO without raising the throttle; default 0), both settable by PARAM_SET.
+    """
+
+    prearm_s: float = 5.0
+    disarm_delay_s: int = 10
+    auto_options: int = 0
+
+    def __post_init__(self) -> None:
+        if not (math.isfinite(self.prearm_s) and self.prearm_s >= 0):
+            raise ValueError(f"prearm_s must be >= 0, got {self.prearm_s}")
+        if not 0 <= self.disarm_delay_s <= 127:  # constrain_int16(g.disarm_delay, 0, 127)
+            raise ValueError(f"disarm_delay_s must be 0..127, got {self.disarm_delay_s}")
+
+
 @dataclass(frozen=True)
 class VehicleConfig:
     """One vehicle. Positions are metres on the scenario's local plane."""
@@ -161,10 +195,15 @@ class VehicleConfig:
     faults: tuple[Fault, ...] = ()  # applied at their at_s (simulated)
     nf_heartbeat: bool = True  # NF faults from the schedule keep (True) or stop the heartbeat
     max_mission_distance_m: float = 50_000.0  # farther items are INVALID_PARAM5_X
+    autopilot: Autopilot = "px4"  # "ardupilot": an ArduPilot Copter (sitl_mock.ardupilot)
+    copter: CopterParams = field(default_factory=CopterParams)  # used when "ardupilot"
 
     def __post_init__(self) -> None:
         if not 1 <= self.uav_id <= 255:
             raise ValueError(f"uav id must be 1..255 (the MAVLink system id), got {self.uav_id}")
+        if self.autopilot not in AUTOPILOTS:
+            raise ValueError(f"uav {self.uav_id}: autopilot must be one of "
+                             f"{', '.join(AUTOPILOTS)}, got {self.autopilot!r}")
         if self.signing_key is not None and len(self.signing_key) != 32:
             raise ValueError(f"signing key must be 32 bytes, got {len(self.signing_key)}")
         for f in self.faults:
@@ -174,16 +213,35 @@ class VehicleConfig:
 
 
 def scenario_vehicles(
-    scenario: Scenario, *, cruise_speed_mps: float | None = None, **common: Any
+    scenario: Scenario,
+    *,
+    cruise_speed_mps: float | None = None,
+    autopilot: str | Mapping[int, str] = "px4",
+    **common: Any,
 ) -> list[VehicleConfig]:
     """The vehicles `uav-replan sitl` flies for a scenario: from its launch
     points (`start_m`, else `position_m`), at its `sitl` speed and altitude,
-    with its faults on their schedule. `common` holds the VehicleConfig
-    fields every vehicle shares (signing key, ...)."""
+    with its faults on their schedule. `autopilot` is one personality for all
+    ("px4" or "ardupilot") or a mapping UAV id -> personality (UAVs not in it
+    are "px4"). `common` holds the VehicleConfig fields every vehicle shares
+    (signing key, ...). ValueError for an unknown personality or UAV id."""
     params = vm.VehicleParams(
         cruise_speed_mps=cruise_speed_mps or scenario.sitl.cruise_speed_mps,
         takeoff_alt_m=scenario.sitl.altitude_m,
     )
+    ids = [u.id for u in scenario.uavs]
+    if isinstance(autopilot, str):
+        chosen = dict.fromkeys(ids, autopilot)
+    else:
+        unknown = sorted(set(autopilot) - set(ids))
+        if unknown:
+            raise ValueError(f"{scenario.source}: autopilot given for UAV "
+                             f"{', '.join(map(str, unknown))}, which the scenario does not have")
+        chosen = {i: autopilot.get(i, "px4") for i in ids}
+    bad = sorted({a for a in chosen.values() if a not in AUTOPILOTS})
+    if bad:
+        raise ValueError(f"autopilot must be one of {', '.join(AUTOPILOTS)}, got "
+                         f"{', '.join(map(repr, bad))}")
     starts = scenario.starts or {}
     out = []
     for u in scenario.uavs:
@@ -193,7 +251,8 @@ def scenario_vehicles(
         faults = tuple(f for f in scenario.faults if f.uav == u.id)
         out.append(
             VehicleConfig(
-                u.id, position=pos, origin=scenario.origin, params=params, faults=faults, **common
+                u.id, position=pos, origin=scenario.origin, params=params, faults=faults,
+                autopilot=cast(Autopilot, chosen[u.id]), **common,  # checked above
             )
         )
     return out
@@ -210,7 +269,18 @@ class CoreStats:
 
 
 class VehicleCore:
-    """A vehicle on the wire: model + mission server + streams + commands."""
+    """A vehicle on the wire: model + mission server + streams + commands.
+
+    `VehicleCore(config)` is PX4, or the ArduPilot Copter subclass when
+    `config.autopilot == "ardupilot"`: callers never choose the class.
+    """
+
+    def __new__(cls, config: VehicleConfig, now: float = 0.0) -> VehicleCore:
+        if cls is VehicleCore and config.autopilot == "ardupilot":
+            # Imported here: sitl_mock.ardupilot builds on this module.
+            from sitl_mock.ardupilot import CopterCore
+            return super().__new__(CopterCore)
+        return super().__new__(cls)
 
     def __init__(self, config: VehicleConfig, now: float = 0.0) -> None:
         self.config = config
@@ -226,7 +296,7 @@ class VehicleCore:
             sg.link_id = 0
             sg.timestamp = config.signing_timestamp
             sg.allow_unsigned_callback = _allow_unsigned
-        self.mission = MissionServer(position_check=self._position_check)
+        self.mission: MissionStore = self._make_mission_server()
         self.intervals = dict(DEFAULT_INTERVALS)
         self._due: dict[int, float] = {k: now for k, v in self.intervals.items() if v > 0}
         self._last_step = now
@@ -373,22 +443,46 @@ class VehicleCore:
         dt = now - self._last_step
         if dt <= 0:
             return
-        before = self.state.current
+        before = self.state
         self.state, events = vm.step(self.state, self.params, dt)
         self._last_step = now
+        self._after_step(before, events, now, out)
+
+    def _after_step(
+        self, before: vm.VehicleState, events: list[vm.Event], now: float, out: list[Any]
+    ) -> None:
+        """Turn the model's events into messages (PX4: item seq = mission seq)."""
         for ev in events:
             if isinstance(ev, vm.ItemReached):
                 out.append(M.MAVLink_mission_item_reached_message(ev.seq))
             elif isinstance(ev, vm.BatteryExhausted):
                 logger.info("uav %d: battery exhausted in flight", self.sysid)
-        if self.state.current != before:
+        if self.state.current != before.current:
             self.mission.current = self.state.current
-            out.append(tm.mission_current(self.state, self._started))
+            out.append(self._mission_current())
+
+    # -- personality hooks (PX4 here; sitl_mock.ardupilot overrides them) --------------
+
+    def _make_mission_server(self) -> MissionStore:
+        return MissionServer(position_check=self._position_check)
+
+    def _heartbeat(self) -> Any:
+        return tm.heartbeat(self.state)
+
+    def _mission_current(self) -> Any:
+        return tm.mission_current(self.state, self._started)
+
+    def _autopilot_version(self) -> Any:
+        return _autopilot_version(self.sysid)
+
+    def _on_other_message(self, msg: Any, now: float) -> list[Any]:
+        """A message no handler took (HEARTBEAT of the GCS, ...): PX4 says nothing."""
+        return []
 
     def _stream_message(self, msg_id: int, now: float) -> Any | None:
         s, p, o = self.state, self.params, self.config.origin
         if msg_id == M.MAVLINK_MSG_ID_HEARTBEAT:
-            return tm.heartbeat(s)
+            return self._heartbeat()
         if msg_id == M.MAVLINK_MSG_ID_SYS_STATUS:
             return tm.sys_status(s, p, 0, self._garbage)
         if msg_id == M.MAVLINK_MSG_ID_BATTERY_STATUS:
@@ -396,7 +490,7 @@ class VehicleCore:
         if msg_id == M.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
             return tm.extended_sys_state(s)
         if msg_id == M.MAVLINK_MSG_ID_MISSION_CURRENT:
-            return tm.mission_current(s, self._started)
+            return self._mission_current()
         if msg_id == M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             return tm.global_position_int(s, o, now)
         if msg_id == M.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
@@ -408,7 +502,7 @@ class VehicleCore:
         if msg_id == M.MAVLINK_MSG_ID_GPS_RAW_INT:
             return tm.gps_raw_int(s, o, now)
         if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return _autopilot_version(self.sysid)
+            return self._autopilot_version()
         return None
 
     def _on_message(self, msg: Any, now: float) -> list[Any]:
@@ -419,16 +513,8 @@ class VehicleCore:
         comp = getattr(msg, "target_component", None)
         if comp is not None and comp not in (0, COMPONENT_ID):
             return []  # addressed to a camera, gimbal, ... we do not have
-        if kind.startswith("MISSION_") and kind not in ("MISSION_SET_CURRENT",):
-            res = self.mission.handle(msg, now)
-            if res.committed is not None:
-                self._commit_mission(res.committed)
-                return [*res.send, tm.mission_current(self.state, self._started)]
-            return list(res.send)
-        if kind == "MISSION_SET_CURRENT":
-            if 0 <= msg.seq < len(self.state.mission):
-                self._set_current(msg.seq)
-            return [tm.mission_current(self.state, self._started)]
+        if kind.startswith("MISSION_"):
+            return self._on_mission_message(msg, now)
         if kind in ("PARAM_REQUEST_LIST", "PARAM_REQUEST_READ", "PARAM_SET"):
             return self._on_param(msg)
         if kind == "COMMAND_LONG":
@@ -439,7 +525,18 @@ class VehicleCore:
             params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x),
                       float(msg.y), msg.z)
             return self._on_command(msg, msg.command, params, now)
-        return []  # HEARTBEAT of the GCS, PARAM_*, ...: nothing to say
+        return self._on_other_message(msg, now)
+
+    def _on_mission_message(self, msg: Any, now: float) -> list[Any]:
+        if msg.get_type() == "MISSION_SET_CURRENT":
+            if 0 <= msg.seq < len(self.state.mission):
+                self._set_current(msg.seq)
+            return [self._mission_current()]
+        res = self.mission.handle(msg, now)
+        if res.committed is not None:
+            self._commit_mission(res.committed)
+            return [*res.send, self._mission_current()]
+        return list(res.send)
 
     # -- parameters -------------------------------------------------------------------
 
@@ -540,6 +637,9 @@ class VehicleCore:
 
     @functools.cached_property
     def _handlers(self) -> dict[int, Callable[[tuple[float, ...], list[Any]], int]]:
+        return self._command_handlers()
+
+    def _command_handlers(self) -> dict[int, Callable[[tuple[float, ...], list[Any]], int]]:
         return {
             M.MAV_CMD_COMPONENT_ARM_DISARM: self._cmd_arm,
             M.MAV_CMD_NAV_TAKEOFF: self._cmd_takeoff,
@@ -618,7 +718,7 @@ class VehicleCore:
         if not 0 <= seq < len(self.state.mission):
             return int(M.MAV_RESULT_DENIED)
         self._set_current(seq, reset_jumps=math.isfinite(p[1]) and p[1] > 0.5)  # PX4's param2
-        extra.append(tm.mission_current(self.state, self._started))
+        extra.append(self._mission_current())
         return int(M.MAV_RESULT_ACCEPTED)
 
     def _cmd_inject(self, p: tuple[float, ...], extra: list[Any]) -> int:

@@ -85,7 +85,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, replace
 from enum import Enum
 from types import MappingProxyType
-from typing import Any
+from typing import Any, Protocol
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -329,6 +329,28 @@ def statustext(text: str) -> Any:
         mavlink.MAV_SEVERITY_CRITICAL, text.encode()[:STATUSTEXT_LEN])
 
 
+class MissionStore(Protocol):
+    """What `VehicleCore` needs of a mission server (PX4's here, ArduPilot's in
+    `sitl_mock.ap_mission`)."""
+
+    current: int  # the vehicle's current item, for the `current` flag of downloads
+
+    @property
+    def items(self) -> tuple[MissionItem, ...]: ...
+
+    @property
+    def receiving(self) -> bool: ...
+
+    @property
+    def stats(self) -> MissionStats: ...
+
+    def next_timer(self) -> float | None: ...
+
+    def handle(self, msg: Any, now: float) -> MissionOutput: ...
+
+    def handle_timer(self, now: float) -> MissionOutput: ...
+
+
 class _State(Enum):
     IDLE = "idle"
     RECEIVING = "receiving"
@@ -338,8 +360,12 @@ class _State(Enum):
 class MissionOutput:
     send: tuple[Any, ...] = ()
     # Set when a new MISSION (type 0) is now in force; fence and rally commits
-    # only change the stores (`MissionServer.fence`, `.rally`).
+    # only change the stores (`MissionServer.fence`, `.rally`). An ArduPilot
+    # store (`sitl_mock.ap_mission`) sets it whenever the stored mission changed.
     committed: tuple[MissionItem, ...] | None = None
+    # MISSION_CLEAR_ALL emptied the mission (ArduPilot also forgets its current
+    # command then, which an upload of 0 items does not do).
+    cleared: bool = False
 
 
 @dataclass(frozen=True)

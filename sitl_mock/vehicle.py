@@ -215,6 +215,23 @@ def set_mission(state: VehicleState, items: tuple[Waypoint, ...]) -> VehicleStat
     )
 
 
+def edit_mission(
+    state: VehicleState, items: tuple[Waypoint, ...], *, restart_current: bool = False
+) -> VehicleState:
+    """Replace the items of the mission being flown without restarting it.
+
+    For an autopilot that writes uploaded items straight into the mission it
+    flies (ArduPilot): the current item, the completion flag and the jump
+    counters of the items that still exist stay; new items start with no jumps
+    taken. `restart_current`: the current item was rewritten, so its hold timer
+    starts again (ArduPilot restarts the command, `restart_current_nav_cmd`).
+    """
+    kept = state.jumps_done[:len(items)]
+    jumps = kept + (0,) * (len(items) - len(kept))
+    hold = None if restart_current else state.hold_until
+    return replace(state, mission=items, jumps_done=jumps, hold_until=hold)
+
+
 def set_current(state: VehicleState, seq: int, *, reset_jumps: bool = False) -> VehicleState:
     """Make `seq` the current item (`reset_jumps`: DO_SET_MISSION_CURRENT param2)."""
     if not 0 <= seq < len(state.mission):

@@ -18,6 +18,15 @@ vehicle's own port instead (the vehicle answers whoever last talked to it);
 with a 0.0.0.0 bind and a remote GCS, `connect_out` keeps 0.0.0.0: use the
 address at which the GCS reaches this machine.
 
+`--autopilot px4|ardupilot` (default px4) picks what every vehicle behaves
+as: PX4 (custom modes, PX4's mission rules, atomic uploads) or ArduPilot
+Copter (Copter mode numbers, mission seq 0 = home, uploads written item by
+item; see sitl_mock/ardupilot.py and docs/mock.md). Both keep the UDP layout
+above. For reference, ArduPilot SITL's own layout differs: instance N serves
+MAVLink on TCP 5760 + 10 N (SERIAL0, waiting for a client), and
+sim_vehicle.py's MAVProxy forwards it to UDP 127.0.0.1:14550 + 10 N and
+14551 + 10 N (older versions: 14550 and 14551 for every instance).
+
 With `--json` one line is printed: {"vehicles": [{"id", "sysid", "connect",
 "connect_out", "bind": {"host", "port"}, "gcs": {"host", "port"}}]}.
 SIGTERM stops it cleanly (exit 0, a service asked to stop); SIGINT too, with
@@ -52,7 +61,7 @@ from sitl_mock.adapter import (
     Fleet,
     signing_timestamp_now,
 )
-from sitl_mock.core import VehicleConfig, scenario_vehicles
+from sitl_mock.core import AUTOPILOTS, VehicleConfig, scenario_vehicles
 from sitl_mock.vehicle import VehicleParams
 
 MAX_VEHICLES = 255  # MAVLink system ids
@@ -107,6 +116,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--cruise-speed", type=positive, default=None, metavar="M/S",
         help="cruise speed in m/s, also the time_remaining divisor (default: the "
         "scenario's sitl.cruise_speed_mps, else 10)",
+    )
+    parser.add_argument(
+        "--autopilot", choices=AUTOPILOTS, default="px4",
+        help="what the vehicles behave as (default %(default)s): px4, or ardupilot "
+        "(ArduPilot Copter). The UDP layout stays base+ID for both; real ArduPilot SITL "
+        "instance N serves TCP 5760+10N (SERIAL0) and sim_vehicle.py's MAVProxy sends UDP "
+        "to 14550+10N and 14551+10N",
     )
     parser.add_argument(
         "--nf-heartbeat", choices=("keep", "stop"), default="keep",
@@ -174,13 +190,14 @@ def build_configs(args: argparse.Namespace) -> list[VehicleConfig]:
         # The same vehicles as `uav-replan sitl` flies.
         return scenario_vehicles(
             load_scenario(args.scenario), cruise_speed_mps=args.cruise_speed,
-            signing_key=key, signing_timestamp=ts, nf_heartbeat=hb,
+            autopilot=args.autopilot, signing_key=key, signing_timestamp=ts, nf_heartbeat=hb,
         )
     params = VehicleParams(cruise_speed_mps=args.cruise_speed or 10.0)
     n = 3 if args.count is None else args.count
     return [
         VehicleConfig(uav_id=i, position=((i - 1) * args.spacing, 0.0), params=params,
-                      signing_key=key, signing_timestamp=ts, nf_heartbeat=hb)
+                      signing_key=key, signing_timestamp=ts, nf_heartbeat=hb,
+                      autopilot=args.autopilot)
         for i in range(1, n + 1)
     ]
 
@@ -230,7 +247,8 @@ async def serve(
                     print(f"connect_out of vehicle {', '.join(map(str, wild))} names the "
                           f"wildcard {args.host}: a remote GCS uses this machine's address",
                           flush=True)
-                print(f"{len(fleet.infos)} vehicles at x{args.speedup:g} speed; "
+                kind = " (ArduPilot Copter)" if args.autopilot == "ardupilot" else ""
+                print(f"{len(fleet.infos)} vehicles{kind} at x{args.speedup:g} speed; "
                       "Ctrl-C to stop", flush=True)
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(stop.wait(), args.duration)

@@ -71,3 +71,21 @@ def test_signing_key_forms(tmp_path: Path) -> None:
         parse_signing_key("ab" * 16)
     cfgs = build_configs(args("--count", "1", "--signing-key", key.hex()))
     assert cfgs[0].signing_key == key and cfgs[0].signing_timestamp > 0
+
+
+def test_autopilot_option_for_count_and_scenario() -> None:
+    assert {c.autopilot for c in build_configs(args("--count", "2"))} == {"px4"}
+    cfgs = build_configs(args("--count", "2", "--autopilot", "ardupilot"))
+    assert {c.autopilot for c in cfgs} == {"ardupilot"}
+    assert {c.autopilot for c in build_configs(args(str(PAPER), "--autopilot", "ardupilot"))} \
+        == {"ardupilot"}
+    with pytest.raises(SystemExit):
+        args("--autopilot", "inav")
+
+
+def test_help_documents_the_ardupilot_sitl_ports(capsys: pytest.CaptureFixture[str]) -> None:
+    with pytest.raises(SystemExit):
+        args("--help")
+    text = " ".join(capsys.readouterr().out.split())
+    assert "--autopilot {px4,ardupilot}" in text
+    assert "TCP 5760+10N (SERIAL0)" in text and "14550+10N" in text
