@@ -48,6 +48,7 @@ class Event:
 class LinkUp(Event):
     name = "link_up"
     position: Point
+    dialect: str = "px4"  # how the bridge talks to it, from its HEARTBEAT (mavlink.dialect)
 
 
 @dataclass(frozen=True, kw_only=True)

@@ -170,6 +170,9 @@ class SitlSettings:
     # Protocol waits scale with this: many agents sharing two cores answer
     # later than one agent per companion computer would.
     protocol_time_scale: float = 1.0
+    # The mock vehicles' autopilot: px4, ardupilot, or mixed (odd UAV ids PX4,
+    # even ones ArduPilot); a UAV's own `autopilot` key wins.
+    autopilot: str = "px4"
 
 
 @dataclass(frozen=True)
@@ -188,6 +191,7 @@ class Scenario:
     links: Mapping[int, frozenset[int]] | None = None
     path_estimates_m: Mapping[int, Mapping[int, float]] | None = None
     seed: int = 0
+    autopilots: Mapping[int, str] | None = None  # UAV -> its own `autopilot` key (SITL)
     source: str = "<memory>"
     path_costs: Mapping[int, Mapping[int, float]] | None = None  # sum of (9), with the lengths
     starts: Mapping[int, Point] | None = None  # SITL launch points; default `position`

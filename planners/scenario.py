@@ -329,7 +329,7 @@ def parse_scenario(
     tasks = _parse_tasks(ck, raw.get("tasks", []), params)
     task_ids = {t.id for t in tasks}
     links = _parse_links(ck, raw["links"]) if "links" in raw else None
-    uavs, _starts = _parse_uavs(ck, raw["uavs"], task_ids, links, params)
+    uavs, _starts, autopilots = _parse_uavs(ck, raw["uavs"], task_ids, links, params)
     uav_ids = {u.id for u in uavs}
     if links is not None:
         for i, ns in links.items():
@@ -366,6 +366,7 @@ def parse_scenario(
         path_estimates_m=estimates,
         path_costs=costs,
         starts=starts,
+        autopilots=autopilots or None,
         sitl=sitl,
         seed=seed,
         source=source,
@@ -424,19 +425,23 @@ def _parse_uavs(
     task_ids: set[int],
     links: Mapping[int, frozenset[int]] | None,
     params: Params,
-) -> tuple[list[Uav], list[tuple[float, float] | None]]:
-    """The UAVs, and each one's SITL launch point (`start_m`) if given."""
+) -> tuple[list[Uav], list[tuple[float, float] | None], dict[int, str]]:
+    """The UAVs, each one's SITL launch point (`start_m`) and autopilot if given."""
     items = ck.items("uavs", raw)
     if not items:
         raise ck.fail("uavs", "at least one UAV is needed")
     out = []
     starts: list[tuple[float, float] | None] = []
+    autopilots: dict[int, str] = {}  # by position in the list, then by id
     for n, u in enumerate(items):
         k = f"uavs[{n}]"
         u = ck.mapping(
-            k, u, {"id", "position_m", "start_m", "task", "range_m", "reliability"}, {"id"}
+            k, u, {"id", "position_m", "start_m", "task", "range_m", "reliability", "autopilot"},
+            {"id"},
         )
         starts.append(ck.point(f"{k}.start_m", u["start_m"]) if "start_m" in u else None)
+        if "autopilot" in u:
+            autopilots[n] = ck.choice(f"{k}.autopilot", u["autopilot"], {a: a for a in AUTOPILOTS})
         uid = ck.integer(f"{k}.id", u["id"], lo=1)
         pos = (
             ck.point(f"{k}.position_m", u["position_m"])
@@ -462,7 +467,7 @@ def _parse_uavs(
         )
         out.append(Uav(uid, pos, task, range_m=rng, reliability=rel))
     _unique(ck, "uavs", [u.id for u in out])
-    return out, starts
+    return out, starts, {out[n].id: a for n, a in autopilots.items()}
 
 
 def _parse_obstacles(ck: _Checker, raw: Any) -> list[Obstacle]:
@@ -537,12 +542,17 @@ def _parse_estimates(
 _SITL_KEYS = {f for f in SitlSettings.__dataclass_fields__}
 
 
+AUTOPILOTS = ("px4", "ardupilot")
+
+
 def _parse_sitl(ck: _Checker, raw: Any) -> SitlSettings:
     m = ck.mapping("sitl", raw, _SITL_KEYS)
-    out: dict[str, float] = {}
+    out: dict[str, Any] = {}
     for name, v in m.items():
         key = f"sitl.{name}"
-        if name == "radio_loss":
+        if name == "autopilot":
+            out[name] = ck.choice(key, v, {a: a for a in (*AUTOPILOTS, "mixed")})
+        elif name == "radio_loss":
             out[name] = ck.number(key, v, lo=0.0, hi=0.9)
         elif name == "radio_delay_s":
             out[name] = ck.number(key, v, lo=0.0)

@@ -53,6 +53,7 @@ from gcs_bridge.events import (
 )
 from gcs_bridge.mavlink import commands as cmd
 from gcs_bridge.mavlink.codec import MavMessage, mavlink2
+from gcs_bridge.mavlink.dialect import PX4, Dialect, dialect_of
 from gcs_bridge.mavlink.faults import Assessment, Cause, FaultTable
 from gcs_bridge.mavlink.files import waypoints_to_items
 from gcs_bridge.mavlink.link import VehicleSession
@@ -95,6 +96,7 @@ class Input(Enum):
     ARRIVED = "arrived"  # at the last waypoint
     NEW_TASK = "new task"  # an allocation changed the task
     EXIT = "exit"  # an allocation left the UAV without a task
+    LOST_MISSION = "mission lost"  # a failed upload left part of a mission (not atomic)
 
 
 _F, _I = Flight, Input
@@ -104,9 +106,10 @@ FLIGHT: Final[Mapping[Flight, Mapping[Input, Flight]]] = {
     _F.START: {_I.STARTED: _F.FLY, _I.NOT_STARTED: _F.FAILED},
     _F.FLY: {_I.ARRIVED: _F.REACHED, _I.NEW_TASK: _F.UPLOAD_NEW, _I.EXIT: _F.EXITED},
     # A refused new mission leaves the old one flying.
-    _F.UPLOAD_NEW: {_I.ACCEPTED: _F.RESTART, _I.REFUSED: _F.FLY},
+    _F.UPLOAD_NEW: {_I.ACCEPTED: _F.RESTART, _I.REFUSED: _F.FLY, _I.LOST_MISSION: _F.EXITED},
     # The new mission is on the vehicle either way; a failed start is reported.
-    _F.RESTART: {_I.STARTED: _F.FLY, _I.NOT_STARTED: _F.FLY},
+    # PX4 flies it anyway; ArduPilot holds (it was told to), so it goes home.
+    _F.RESTART: {_I.STARTED: _F.FLY, _I.NOT_STARTED: _F.FLY, _I.LOST_MISSION: _F.EXITED},
     _F.REACHED: {_I.NEW_TASK: _F.UPLOAD_NEW, _I.EXIT: _F.EXITED},
     _F.IDLE: {_I.NEW_TASK: _F.UPLOAD},  # on the ground: the initial sequence
     _F.EXITED: {},
@@ -207,6 +210,7 @@ class VehicleController:
         self._last_item = -1
         self._old: tuple[tuple[Point, ...], int] = ((), -1)  # restored when a new upload fails
         self._waiting: deque[Action] = deque()  # allocations that came while busy
+        self._pending: list[MissionItem] | None = None  # to upload once the vehicle holds
         self._motion = Motion()
         self._lead_m = config.cruise_speed_mps * (scenario.params.t_d_s + scenario.params.delta_s)
         self._seen: tuple[object, bool] = (None, False)  # telemetry snapshot, link lost
@@ -215,6 +219,7 @@ class VehicleController:
         self._dirty = False  # own state may have changed since it was last returned
         self._told: OwnState | None = None  # what the protocol was last given
         self._events: list[Event] = []
+        self.dialect: Dialect = PX4  # from the first heartbeat on, the vehicle's
 
     # -- inputs -----------------------------------------------------------------------
 
@@ -288,7 +293,10 @@ class VehicleController:
         a = s.assessment(self.faults)
         if self.phase is Flight.WAIT_LINK:
             assert pos is not None
-            self._event(LinkUp(at=now, position=pos))
+            self.dialect = dialect_of(s.telemetry.autopilot, s.telemetry.vehicle_type)
+            s.mission.config = self.dialect.mission_config(s.mission.config)
+            log.info("U%d: %s", self.uav_id, self.dialect.name)
+            self._event(LinkUp(at=now, position=pos, dialect=self.dialect.name))
             s.commands.submit(cmd.stop_streams(UNUSED_STREAMS), now)
         self._watch_fault(a, now)
         if pos is not None:
@@ -361,14 +369,27 @@ class VehicleController:
                     self._event(ExitAcked(at=now))
                 else:
                     self._event(CommandFailed(at=now, error=str(res.error)))
+            elif self.phase is Flight.UPLOAD_NEW and self._pending is not None:
+                items, self._pending = self._pending, None
+                if res.ok:  # holding: the mission may be rewritten now
+                    self._send_mission(items, now)
+                else:  # nothing was touched: the old mission flies on
+                    self._event(UploadFailed(at=now, initial=False,
+                                             error=f"the vehicle did not hold: {res.error}"))
+                    self._go(Input.REFUSED)
+                    self.path, self._last_item = self._old
+                    self._motion = Motion()
             elif self.phase in (Flight.START, Flight.RESTART):
                 restart = self.phase is Flight.RESTART
                 if res.ok:
                     self._go(Input.STARTED)
                     self._event(Flying(at=now) if restart else Started(at=now))
                 else:
-                    self._go(Input.NOT_STARTED)
                     self._event(CommandFailed(at=now, error=str(res.error)))
+                    if restart and not self.dialect.atomic_upload:
+                        self._abandon(now)  # holding where it was told to, flying nothing
+                    else:
+                        self._go(Input.NOT_STARTED)
 
     # -- missions ---------------------------------------------------------------------------
 
@@ -387,7 +408,9 @@ class VehicleController:
         return tuple(refine(self.scenario, me, target, estimate).waypoints)
 
     def _items(self, points: Sequence[Point], takeoff: bool) -> list[MissionItem]:
+        """The mission to upload, in the vehicle's numbering (ArduPilot: home first)."""
         items = waypoints_to_items(points, self.scenario.origin, self.config.altitude_m)
+        home = (items[0].x, items[0].y)  # where it is now: the launch point on the ground
         if takeoff:
             items.insert(
                 0,
@@ -400,7 +423,7 @@ class VehicleController:
                     z=self.config.altitude_m,
                 ),
             )
-        return items
+        return self.dialect.mission(items, home)
 
     def _upload(self, task: int, path: tuple[Point, ...], now: float) -> None:
         """Start the upload of a mission to `task` (the initial one from the ground)."""
@@ -410,19 +433,36 @@ class VehicleController:
         # The predicted position jumps to the new path: that jump is not
         # motion, and neighbours would carry it forward for a whole window.
         self._motion = Motion()
-        items = self._items(path, takeoff=initial)
+        items = self._items(path, takeoff=initial or self.dialect.takeoff_always)
         self._last_item = len(items) - 1
-        self.session.mission.upload(items, now, verify=self.config.verify_uploads and not initial)
         self._go(Input.LINK_UP if self.phase is Flight.WAIT_LINK else Input.NEW_TASK)
+        hold = self.dialect.before_upload(flying=not initial)
+        if hold:  # a vehicle that rewrites its mission in place holds position first
+            self._pending = items
+            self.session.commands.submit(hold, now)
+        else:
+            self._send_mission(items, now)
+
+    def _send_mission(self, items: list[MissionItem], now: float) -> None:
+        initial = self.phase is Flight.UPLOAD
+        self.session.mission.upload(
+            items, now, verify=self.config.verify_uploads and not initial,
+            verify_from=self.dialect.first_seq, same=self.dialect.same,
+        )
 
     def _uploaded(self, out: TransferOutcome, now: float) -> None:
         initial = self.phase is Flight.UPLOAD
         if not out.ok:
             self._event(UploadFailed(at=now, initial=initial, error=str(out.error)))
-            self._go(Input.REFUSED)
-            if not initial:  # the vehicle keeps its old mission (nothing half-written flies)
-                self.path, self._last_item = self._old
-                self._motion = Motion()
+            if initial or self.dialect.atomic_upload:
+                self._go(Input.REFUSED)
+                if not initial:  # the vehicle keeps its old mission (nothing half-written flies)
+                    self.path, self._last_item = self._old
+                    self._motion = Motion()
+                return
+            # The vehicle holds with a part of the new mission in place of the
+            # old one: neither may fly.
+            self._abandon(now)
             return
         self._event(
             MissionAcked(
@@ -436,12 +476,15 @@ class VehicleController:
             )
         )
         self._go(Input.ACCEPTED)
-        first = cmd.arm() if initial else cmd.set_current(0)
-        self.session.commands.submit(first + cmd.start_mission(self._autopilot()), now)
+        self.session.commands.submit(self.dialect.start(initial), now)
 
-    def _autopilot(self) -> int:
-        ap = self.session.telemetry.autopilot
-        return int(mavlink2.MAV_AUTOPILOT_PX4) if ap is None else ap
+    def _abandon(self, now: float) -> None:
+        """A vehicle that rewrites its mission in place holds and will not fly
+        what it stores: it is sent home, its task left undone."""
+        self._go(Input.LOST_MISSION)
+        self.task = None
+        self.session.commands.submit(self.dialect.exit(land=False), now)
+        self._event(Exited(at=now))
 
     def _run_waiting(self, now: float) -> None:
         """Apply waiting allocations, one transfer at a time."""
@@ -461,7 +504,7 @@ class VehicleController:
             if self.own is not None and self.own.fault_type is not FaultType.NF:
                 # a crashed vehicle flies nowhere; the others return (or land)
                 land = self.config.exit_command == "land"
-                self.session.commands.submit(cmd.land() if land else cmd.return_to_launch(), now)
+                self.session.commands.submit(self.dialect.exit(land), now)
             self._event(Exited(at=now))
             return
         if action.path is not None and len(action.path.waypoints) >= 2:

@@ -94,6 +94,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="MAVLink 2 signing on every vehicle and bridge: 64 hex digits or @file",
     )
     parser.add_argument(
+        "--autopilot", choices=("px4", "ardupilot", "mixed"), default=None,
+        help="the mock vehicles' autopilot, for every UAV: px4, ardupilot (Copter), or "
+        "mixed (odd UAV ids PX4, even ArduPilot) (default: the scenario's sitl.autopilot "
+        "and uavs[].autopilot, else px4)",
+    )
+    parser.add_argument(
         "--netns", action="store_true",
         help="run as deployed: each bridge process on a host of its own (a network "
         "namespace with its own address), the vehicles on another, Zenoh over TCP between "
@@ -130,6 +136,8 @@ def run(args: argparse.Namespace) -> int:
         sitl = replace(sitl, time_limit_s=args.time_limit)
     if args.radio_loss is not None:
         sitl = replace(sitl, radio_loss=args.radio_loss)
+    if args.autopilot is not None:
+        sitl = replace(sitl, autopilot=args.autopilot)
     if sc.path_estimates_m:
         log.info("path_estimates_m is ignored in the closed loop; the agents estimate live")
 
@@ -161,6 +169,7 @@ def run(args: argparse.Namespace) -> int:
             netns=args.netns,
             netns_loss=args.netns_loss,
             vehicles_first=args.vehicles_first,
+            all_autopilots=args.autopilot is not None,
         )
     except RuntimeError as exc:
         return fail(args, exc, EXIT_FAILED)

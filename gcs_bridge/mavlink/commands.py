@@ -7,19 +7,8 @@ Commands run one at a time per vehicle, in submission order; a resend bumps
 extends the wait without spending a retry. Any result other than ACCEPTED ends
 that command (and drops the rest of its sequence) with :class:`CommandRejectedError`.
 
-Autopilot differences (both reachable through the standard DO_SET_MODE):
-
-==============  ==========================================  =====================
-action          PX4 (mavlink2.MAV_AUTOPILOT_PX4 = 12)                ArduPilot (3)
-==============  ==========================================  =====================
-start mission   DO_SET_MODE 176: p1 = 1 (custom mode),      DO_SET_MODE 176 with
-                p2 = main mode AUTO 4, p3 = sub mode        p2 = AUTO (Copter 3),
-                MISSION 4                                   then MISSION_START 300
-set current     DO_SET_MISSION_CURRENT 224, p1 = seq        same
-land / RTL      NAV_LAND 21 / NAV_RETURN_TO_LAUNCH 20       same
-arm             COMPONENT_ARM_DISARM 400, p1 = 1            same
-takeoff         NAV_TAKEOFF 22, p7 = altitude AMSL          p7 = altitude relative
-==============  ==========================================  =====================
+What differs between autopilots (modes, the start sequence, the home item)
+is in :mod:`gcs_bridge.mavlink.dialect`.
 """
 
 from __future__ import annotations
@@ -33,19 +22,23 @@ from gcs_bridge.mavlink.codec import GCS_SYSTEM_ID, MavMessage, mavlink2, msg
 
 log = logging.getLogger(__name__)
 
-PX4_MAIN_MODE_AUTO = 4
-PX4_AUTO_SUB_MODE_MISSION = 4
-ARDUCOPTER_MODE_AUTO = 3
-
+RETRY_REFUSED_S = 1.0  # between attempts of a command refused for now (see Command)
 RESULT_NAMES = {k: v.name for k, v in mavlink2.enums["MAV_RESULT"].items() if v.name}
 
 
 @dataclass(frozen=True)
 class Command:
-    """One COMMAND_LONG: command id and its seven params (unused ones 0)."""
+    """One COMMAND_LONG: command id and its seven params (unused ones 0).
+
+    A refusal whose result is in `retry_on` is not final for `patience_s`
+    from the first attempt: the command is sent again every `RETRY_REFUSED_S`
+    (arming while an autopilot's pre-flight checks settle).
+    """
 
     command: int
     params: tuple[float, float, float, float, float, float, float] = (0, 0, 0, 0, 0, 0, 0)
+    retry_on: frozenset[int] = frozenset()
+    patience_s: float = 0.0
 
     @staticmethod
     def of(command: int, *params: float) -> Command:
@@ -94,28 +87,6 @@ class CommandOutcome:
 
 
 # --- what to send for each action ---------------------------------------------
-
-
-def start_mission(autopilot: int) -> tuple[Command, ...]:
-    if autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA:
-        return (
-            Command.of(
-                mavlink2.MAV_CMD_DO_SET_MODE,
-                mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-                ARDUCOPTER_MODE_AUTO,
-            ),
-            Command.of(mavlink2.MAV_CMD_MISSION_START, 0, 0),
-        )
-    return (set_mode_px4(PX4_MAIN_MODE_AUTO, PX4_AUTO_SUB_MODE_MISSION),)
-
-
-def set_mode_px4(main_mode: int, sub_mode: int = 0) -> Command:
-    return Command.of(
-        mavlink2.MAV_CMD_DO_SET_MODE,
-        mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED,
-        main_mode,
-        sub_mode,
-    )
 
 
 def set_current(seq: int) -> tuple[Command, ...]:
@@ -168,6 +139,7 @@ class CommandClient:
         self._current: Command | None = None
         self._attempt = 0
         self._timer: float | None = None
+        self._began = 0.0  # first attempt of the current command
         self._out: list[MavMessage] = []
         self._outcomes: deque[CommandOutcome] = deque()
 
@@ -210,7 +182,14 @@ class CommandClient:
             self._timer = now + self.config.in_progress_timeout_s
             return
         if m.result != mavlink2.MAV_RESULT_ACCEPTED:
-            self._finish(CommandRejectedError(self._current.command, int(m.result)), now)
+            c = self._current
+            if m.result in c.retry_on and now + RETRY_REFUSED_S < self._began + c.patience_s:
+                log.info("sys %d: command %d refused (%s), again in %.0f s", self.target_system,
+                         c.command, RESULT_NAMES.get(int(m.result), m.result), RETRY_REFUSED_S)
+                self._attempt = 0  # a new command, not a resend: confirmation restarts
+                self._timer = now + RETRY_REFUSED_S
+                return
+            self._finish(CommandRejectedError(c.command, int(m.result)), now)
             return
         _, rest = self._queue[0]
         rest.pop(0)
@@ -226,6 +205,7 @@ class CommandClient:
     def _start(self, c: Command, now: float) -> None:
         self._current = c
         self._attempt = 0
+        self._began = now
         self._send(now)
 
     def _send(self, now: float) -> None:

@@ -42,7 +42,7 @@ import enum
 import logging
 import math
 import struct
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -231,6 +231,9 @@ class MissionConfig:
     # NACK codes worth a restart: INVALID_SEQUENCE 13 (confused by late
     # messages) and OPERATION_CANCELLED 15 (the vehicle's timeout).
     restart_on: frozenset[int] = frozenset({13, 15})
+    # MISSION_ACK results that do not end an upload: ArduPilot answers a
+    # duplicated item with INVALID_SEQUENCE and goes on (MissionItemProtocol.cpp).
+    notices: frozenset[int] = frozenset()
 
     def __post_init__(self) -> None:
         if not (
@@ -301,6 +304,7 @@ class MissionClient:
         self._item_msgs: dict[int, MavMessage] = {}
         self._verify = False
         self._verify_from = 0
+        self._same: Callable[[MissionItem, MissionItem], bool] | None = None
         self._max_requested = -1
         self._last_sent: MavMessage | None = None
         self._frontier: set[int] = {0}
@@ -327,12 +331,16 @@ class MissionClient:
         *,
         verify: bool = False,
         verify_from: int = 0,
+        same: Callable[[MissionItem, MissionItem], bool] | None = None,
     ) -> None:
         """Start uploading ``items`` (an empty list is sent as a clear).
 
         ``verify_from`` skips leading items in the readback comparison: ArduPilot
-        replaces item 0 (home) with its actual home position.
+        replaces item 0 (home) with its actual home position. ``same(sent,
+        got)`` is the comparison (default: equal), for a vehicle that stores
+        less than it is sent (`gcs_bridge.mavlink.dialect`).
         """
+        self._same = same
         self._begin(Operation.UPLOAD)
         self._items = tuple(items)
         self._item_msgs = {}
@@ -479,6 +487,10 @@ class MissionClient:
             if result != mavlink2.MAV_MISSION_ACCEPTED:
                 self._retry_or_fail(MissionNackError(result, self._operation.value), now)
             return
+        if result in self.config.notices and self._phase is _Phase.UP_ITEMS:
+            log.debug("sys %d: mission ACK %d during the upload, going on", self.target_system,
+                      result)
+            return
         if result != mavlink2.MAV_MISSION_ACCEPTED:
             self._retry_or_fail(MissionNackError(result, self._operation.value), now)
             return
@@ -591,7 +603,7 @@ class MissionClient:
         )
         got = tuple(self._received)
         if self._operation is Operation.UPLOAD:
-            err = compare_missions(self._items, got, self._verify_from)
+            err = compare_missions(self._items, got, self._verify_from, self._same)
             if err is not None:
                 self._fail(err)
                 return
@@ -648,13 +660,16 @@ class MissionClient:
 
 
 def compare_missions(
-    sent: Sequence[MissionItem], got: Sequence[MissionItem], start: int = 0
+    sent: Sequence[MissionItem],
+    got: Sequence[MissionItem],
+    start: int = 0,
+    same: Callable[[MissionItem, MissionItem], bool] | None = None,
 ) -> MissionVerifyError | None:
     """The first difference between two missions from item ``start`` on
-    (``current`` flags ignored)."""
+    (``current`` flags ignored; ``same`` decides, default equality)."""
     if len(sent) != len(got):
         return MissionVerifyError(None, len(sent), len(got))
     for seq, (a, b) in enumerate(zip(sent, got, strict=True)):
-        if seq >= start and a != b:
+        if seq >= start and not (same(a, b) if same is not None else a == b):
             return MissionVerifyError(seq, a, b)
     return None

@@ -138,6 +138,7 @@ def build_report(
         final = None if rec.exited or rec.fault == "NF" else rec.task
         note = "exits" if final is None else "keeps" if final == rec.initial_task else "new task"
         uavs[str(uid)] = {
+            "autopilot": rec.dialect,
             "initial_task": rec.initial_task,
             "final_task": final,
             "reached": rec.reached,

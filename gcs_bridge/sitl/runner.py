@@ -96,10 +96,12 @@ def mock_main(
     from sitl_mock.adapter import Fleet, signing_timestamp_now
     from sitl_mock.core import scenario_vehicles
 
+    sc = load_scenario(scenario_path)
     configs = scenario_vehicles(
-        load_scenario(scenario_path),
+        sc,
         signing_key=signing_key,
         signing_timestamp=signing_timestamp_now(),
+        autopilot=autopilots(sc),
     )
 
     async def serve() -> None:
@@ -248,16 +250,35 @@ class Progress:
             print(file=sys.stderr, flush=True)
 
 
+def autopilots(sc: Scenario) -> dict[int, str]:
+    """Each mock vehicle's autopilot: the UAV's own `autopilot` key, else the
+    scenario's `sitl.autopilot` (mixed: odd ids PX4, even ids ArduPilot)."""
+    def default(uid: int) -> str:
+        if sc.sitl.autopilot == "mixed":
+            return "px4" if uid % 2 else "ardupilot"
+        return sc.sitl.autopilot
+
+    own = sc.autopilots or {}
+    return {u.id: own.get(u.id, default(u.id)) for u in sc.uavs}
+
+
 def taken_down(state: RunState, owner: Mapping[int, Any]) -> set[str]:
     """Names of the processes the run took down on purpose."""
     return {owner[u].name for u, r in state.uavs.items() if r.bridge_down and u in owner}
 
 
-def _effective_scenario(path: Path, sitl: SitlSettings, seed: int | None, out: Path) -> Path:
-    """The children read the scenario from a file: the one this run flies."""
+def _effective_scenario(
+    path: Path, sitl: SitlSettings, seed: int | None, out: Path, *, all_autopilots: bool = False
+) -> Path:
+    """The children read the scenario from a file: the one this run flies.
+    With `all_autopilots`, `sitl.autopilot` overrides the UAVs' own keys."""
     eff = out / "scenario.yaml"
     raw = yaml.safe_load(Path(path).read_text(encoding="utf-8"))
     raw["sitl"] = {k: getattr(sitl, k) for k in sitl.__dataclass_fields__}
+    if all_autopilots:
+        for u in raw.get("uavs", []):
+            if isinstance(u, dict):
+                u.pop("autopilot", None)
     if seed is not None:
         raw["seed"] = seed
     raw.pop("path_estimates_m", None)
@@ -283,6 +304,7 @@ def closed_loop(
     netns: bool = False,
     netns_loss: float = 0.0,
     vehicles_first: bool = False,
+    all_autopilots: bool = False,
 ) -> dict[str, Any]:
     """Run the closed loop once; returns the report (also written to `out`).
 
@@ -304,10 +326,11 @@ def closed_loop(
     `netns_loss` drops that share of the packets between bridge hosts in the
     kernel. The namespaces are removed however the run ends. `vehicles_first`
     starts the vehicles before the bridges (the default is the other way
-    round; both must work).
+    round; both must work). The vehicles' autopilots follow `autopilots()`;
+    `all_autopilots` makes `sitl.autopilot` apply to every UAV.
     """
     out.mkdir(parents=True, exist_ok=True)
-    eff = _effective_scenario(path, sitl, seed, out)
+    eff = _effective_scenario(path, sitl, seed, out, all_autopilots=all_autopilots)
     sc = load_scenario(eff)
     ids = [u.id for u in sc.uavs]
     n_proc = processes or (len(ids) if len(ids) <= 8 else 4)

@@ -24,6 +24,7 @@ from gcs_bridge.events import (
     Exited,
     FaultDetected,
     Idle,
+    LinkUp,
     LogLine,
     MissionAcked,
     MockReady,
@@ -44,6 +45,7 @@ class UavRecord:
     task: int | None = None  # the task of the last mission the vehicle accepted
     assigned: int | None = field(init=False)  # the task the latest allocation gave it
     phase: str = "wait_link"
+    dialect: str | None = None  # as its bridge recognised the vehicle
     fault: str | None = None
     level: str = "healthy"
     range_m: float | None = None  # last assessed remaining range
@@ -181,6 +183,8 @@ class RunState:
                 rec.task = rec.assigned = None
             case Reached():
                 rec.reached = True
+            case LinkUp():
+                rec.dialect = event.dialect
             case Idle():
                 rec.reached = True  # nothing to fly: done as soon as it is linked
             case RequestSent():

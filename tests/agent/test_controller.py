@@ -18,7 +18,14 @@ import pytest
 
 from gcs_bridge.agent.config import BridgeConfig, mesh_section, scenario_radio
 from gcs_bridge.agent.controller import FLIGHT, Flight, FlightError, Input, VehicleController
-from gcs_bridge.events import CommandFailed, Exited, Ignored, MissionAcked, UploadFailed
+from gcs_bridge.events import (
+    CommandFailed,
+    ExitAcked,
+    Exited,
+    Ignored,
+    MissionAcked,
+    UploadFailed,
+)
 from gcs_bridge.mavlink.codec import Codec, mavlink2
 from gcs_bridge.replan.protocol import Action
 from planners.geo import geodetic_to_local
@@ -84,10 +91,10 @@ class Gate:
         return self.rule(direction, frame)
 
 
-def reach(target: Flight) -> tuple[VirtualFleet, Gate, int]:
+def reach(target: Flight, autopilot: str = "px4") -> tuple[VirtualFleet, Gate, int]:
     """A fleet whose agent is in `target`, and the UAV it is about."""
     gate = Gate()
-    f = fleet(mavlink_loss=gate)
+    f = fleet(mavlink_loss=gate, autopilot=autopilot)
     uid = 3 if target is F.IDLE else 1
 
     def until(p: Flight) -> None:
@@ -201,8 +208,10 @@ def test_every_phase_and_input(taken: set[tuple[Flight, Input]]) -> None:
     # Vehicle outcomes in the phases they belong to (the other tests of this
     # module check what each does); together every move of the table is taken.
     upload_refused_in_flight()
+    upload_lost_in_flight_on_ardupilot()
     start_refused(F.START)
     start_refused(F.RESTART)
+    start_refused(F.RESTART, autopilot="ardupilot")
     assert taken >= {(p, i) for p, moves in FLIGHT.items() for i in moves}, (
         {(p, i) for p, moves in FLIGHT.items() for i in moves} - taken
     )
@@ -219,10 +228,27 @@ def upload_refused_in_flight() -> VirtualFleet:
     return f
 
 
-def start_refused(where: Flight) -> VirtualFleet:
-    f, gate, _ = reach(F.UPLOAD if where is F.START else F.UPLOAD_NEW)
-    # every COMMAND_ACK lost: the arm/start (or set-current/start) times out
-    gate.rule = lambda d, frame: d == "down" and message_id(frame) == COMMAND_ACK
+MISSION_ITEM_INT = mavlink2.MAVLINK_MSG_ID_MISSION_ITEM_INT
+MISSION_ITEM = mavlink2.MAVLINK_MSG_ID_MISSION_ITEM
+
+
+def upload_lost_in_flight_on_ardupilot() -> VirtualFleet:
+    """ArduPilot holds, takes the MISSION_COUNT (truncating its mission), and
+    never gets an item: part of a mission is on the vehicle in place of the old."""
+    f, gate, _ = reach(F.FLY, autopilot="ardupilot")
+    gate.rule = lambda d, frame: d == "up" and message_id(frame) in (MISSION_ITEM_INT, MISSION_ITEM)
+    f.act(1, Action(3, True))
+    f.run_until(lambda: phase(f) is not F.UPLOAD_NEW, limit_s=120)
+    return f
+
+
+def start_refused(where: Flight, autopilot: str = "px4") -> VirtualFleet:
+    f, gate, _ = reach(F.UPLOAD if where is F.START else F.UPLOAD_NEW, autopilot)
+    # every COMMAND_ACK of the start lost: the arm/start (or set-current/start)
+    # times out (ArduPilot's hold before the upload still gets through)
+    gate.rule = lambda d, frame: (
+        d == "down" and message_id(frame) == COMMAND_ACK and phase(f) is where
+    )
     f.run_until(lambda: phase(f) is where, limit_s=120)
     f.run_until(lambda: phase(f) is not where, limit_s=120)
     return f
@@ -329,3 +355,41 @@ def test_the_initial_mission_takes_off_then_flies_the_planned_path() -> None:
     assert items[0].command == mavlink2.MAV_CMD_NAV_TAKEOFF
     (acked,) = f.of(1, MissionAcked)
     assert acked.initial and acked.items == len(items)  # type: ignore[attr-defined]
+
+
+# -- ArduPilot (gcs_bridge.mavlink.dialect) ------------------------------------------------------
+
+
+def test_ardupilot_flies_with_a_home_item_and_a_guided_start() -> None:
+    """Seq 0 is home on ArduPilot: the mission goes up behind it, AUTO is
+    entered by MISSION_START from GUIDED (AUTO refuses to arm), and a new task
+    in flight is flown after the vehicle held and the new mission was read
+    back from seq 1."""
+    f, _, _ = reach(F.FLY, autopilot="ardupilot")
+    assert f.agents[1].controller.dialect.name == "ardupilot-copter"
+    f.act(1, Action(3, True))
+    f.run_until(lambda: phase(f) is F.REACHED, limit_s=300)
+    acked = f.of(1, MissionAcked)
+    assert acked[-1].verified and not acked[-1].initial  # type: ignore[attr-defined]
+    assert distance(stored_goal(f) or (1e9, 0), TASKS[3]) < 1.0
+    items = f.vehicles[1].mission.items
+    assert items[0].command == 16 and items[1].command == 22  # home, take-off, then the path
+
+
+def test_ardupilot_a_failed_in_flight_upload_sends_the_vehicle_home() -> None:
+    """Nothing half-written flies: the vehicle held while its mission was
+    rewritten, the upload failed, so it returns and its task is left."""
+    f = upload_lost_in_flight_on_ardupilot()
+    assert phase(f) is F.EXITED and f.agents[1].controller.task is None
+    (failed,) = f.of(1, UploadFailed)
+    assert not failed.initial  # type: ignore[attr-defined]
+    assert f.of(1, Exited)
+    f.run(until=f.now + 30)
+    assert f.of(1, ExitAcked)  # the RTL was acknowledged
+
+
+def test_ardupilot_an_unacknowledged_restart_sends_the_vehicle_home() -> None:
+    """PX4 flies a new mission whose start went unacknowledged; ArduPilot was
+    told to hold first and would hold for ever, so it is sent home."""
+    f = start_refused(F.RESTART, autopilot="ardupilot")
+    assert phase(f) is F.EXITED and f.of(1, CommandFailed) and f.of(1, Exited)

@@ -10,6 +10,7 @@ from hypothesis import strategies as st
 
 from gcs_bridge.mavlink import commands as cmd
 from gcs_bridge.mavlink.codec import Codec, mavlink2, msg, parse_signing_key
+from gcs_bridge.mavlink.dialect import ARM_PATIENCE_S, arm, set_custom_mode
 from gcs_bridge.mavlink.faults import Cause, FaultTable, assess
 from gcs_bridge.mavlink.telemetry import (
     Battery,
@@ -147,7 +148,7 @@ def test_watchdog() -> None:
 
 def test_command_client_retries_and_in_progress() -> None:
     c = cmd.CommandClient(1, config=cmd.CommandConfig(timeout_s=1.0, retries=2))
-    c.submit(cmd.start_mission(mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA), 0.0)
+    c.submit((set_custom_mode(3), cmd.Command.of(mavlink2.MAV_CMD_MISSION_START, 0, 0)), 0.0)
     first = c.messages_to_send()
     assert [(m.command, m.confirmation) for m in first] == [(176, 0)]
     c.handle_timer(1.0)
@@ -167,9 +168,44 @@ def test_command_client_retries_and_in_progress() -> None:
     assert [m.confirmation for m in c.messages_to_send()] == [1, 2]
 
 
-def test_px4_start_mission_is_one_set_mode() -> None:
-    (c,) = cmd.start_mission(mavlink2.MAV_AUTOPILOT_PX4)
-    assert c.command == 176 and c.params[:3] == (1.0, 4.0, 4.0)
+def test_a_refused_arm_is_retried_while_the_autopilot_settles() -> None:
+    """PX4 answers TEMPORARILY_REJECTED, ArduPilot FAILED, until their checks
+    pass: arming tries again every second for ARM_PATIENCE_S, then gives up."""
+    c = cmd.CommandClient(1)
+    c.submit(arm(), 0.0)
+
+    def answer(result: int, now: float) -> None:
+        (m,) = c.messages_to_send()
+        assert m.command == 400 and m.confirmation == 0  # a new command each time
+        ack = msg("COMMAND_ACK", command=400, result=result, target_system=255)
+        ack._header.srcSystem = 1
+        c.receive(ack, now)
+
+    answer(mavlink2.MAV_RESULT_TEMPORARILY_REJECTED, 0.1)
+    assert c.poll() is None and c.get_timer() == pytest.approx(1.1)
+    c.handle_timer(1.1)
+    answer(mavlink2.MAV_RESULT_FAILED, 1.2)
+    c.handle_timer(2.2)
+    answer(mavlink2.MAV_RESULT_ACCEPTED, 2.3)
+    out = c.poll()
+    assert out is not None and out.ok
+    # past the patience, the refusal is final
+    c.submit(arm(), 10.0)
+    t = 10.0
+    while (out := c.poll()) is None:
+        answer(mavlink2.MAV_RESULT_FAILED, t + 0.1)
+        t = c.get_timer() or t
+        c.handle_timer(t)
+        assert t < 10.0 + ARM_PATIENCE_S + 2
+    assert isinstance(out.error, cmd.CommandRejectedError) and out.error.result == 4
+    # a command without patience is refused at once
+    c.submit(cmd.set_current(1), 50.0)
+    assert [m.command for m in c.messages_to_send()] == [224]
+    ack = msg("COMMAND_ACK", command=224, result=mavlink2.MAV_RESULT_FAILED, target_system=255)
+    ack._header.srcSystem = 1
+    c.receive(ack, 50.1)
+    out = c.poll()
+    assert out is not None and not out.ok
 
 
 def test_signing_key_parsing(tmp_path: object) -> None:

@@ -316,3 +316,24 @@ def test_verify_from_skips_the_home_item_ardupilot_rewrites() -> None:
         run(c, p, Channel(), Channel())
         out = c.poll()
         assert out is not None and out.ok == ok
+
+
+def test_ardupilot_invalid_sequence_for_a_duplicate_is_a_notice() -> None:
+    """ArduPilot answers a duplicated item with MISSION_ACK INVALID_SEQUENCE and
+    goes on (MissionItemProtocol.cpp); restarting on it would truncate the
+    live mission again. With ArduPilot's config the upload goes on."""
+    from gcs_bridge.mavlink.dialect import ARDUCOPTER
+
+    class ArduPilotLike(VehiclePeer):
+        def receive(self, m, now):  # type: ignore[no-untyped-def]
+            if m.get_type() == "MISSION_ITEM_INT" and self._rx is not None and m.seq == 1:
+                self._ack(13)  # as if item 0 had come twice, before taking item 1
+            super().receive(m, now)
+
+    for config, counts in ((ARDUCOPTER.mission_config(MissionConfig()), 1), (MissionConfig(), 4)):
+        c, p, up = MissionClient(1, config=config), ArduPilotLike(), Channel()
+        c.upload(items(3), 0.0)
+        run(c, p, up, Channel())
+        out = c.poll()
+        assert [m.get_type() for m in up.sent].count("MISSION_COUNT") == counts
+        assert out is not None and out.ok == (counts == 1), out

@@ -14,6 +14,7 @@ from mockjoin import Join
 
 from gcs_bridge.mavlink import commands as cmd
 from gcs_bridge.mavlink.codec import mavlink2
+from gcs_bridge.mavlink.dialect import dialect_of
 from gcs_bridge.mavlink.faults import Cause, FaultTable
 from gcs_bridge.mavlink.files import waypoints_to_items
 from gcs_bridge.mavlink.mission import MissionItem
@@ -50,7 +51,8 @@ def test_commands_fly_the_mission() -> None:
     assert j.run_until(j.session.mission.poll).ok
     autopilot = j.session.telemetry.autopilot
     assert autopilot == mavlink2.MAV_AUTOPILOT_PX4
-    for seq in (cmd.arm(), cmd.takeoff(10.0), cmd.start_mission(autopilot)):
+    dialect = dialect_of(autopilot, j.session.telemetry.vehicle_type)
+    for seq in (cmd.arm(), cmd.takeoff(10.0), dialect.start(initial=False)):
         j.session.commands.submit(seq, j.now)
         out = j.run_until(j.session.commands.poll)
         assert out.ok, out.error

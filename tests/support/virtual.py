@@ -66,6 +66,7 @@ class VirtualFleet:
         mavlink_delay_s: float = 0.005,
         mavlink_loss: LossScript | None = None,
         seed: int = 0,
+        autopilot: str | dict[int, str] = "px4",
     ) -> None:
         self.scenario = scenario
         self.config = config or BridgeConfig.from_scenario(
@@ -80,7 +81,7 @@ class VirtualFleet:
         self.events: dict[int, list[Event]] = {}
         self._codec: dict[int, Codec] = {}
         self._armed: dict[int, float] = {}
-        for vc in scenario_vehicles(scenario):
+        for vc in scenario_vehicles(scenario, autopilot=autopilot):
             self.vehicles[vc.uav_id] = VehicleCore(vc)
         for u in scenario.uavs:
             agent = Agent(u.id, scenario, self.config, estimate, 0.0)
