@@ -158,3 +158,25 @@ def test_closed_loop_over_a_lossy_radio(tmp_path: Path) -> None:
     check_common(report)
     final = {int(k): v["final_task"] for k, v in report["uavs"].items()}
     assert final == {1: 2, 2: None, 3: None, 4: 4, 5: 3, 6: None, 7: 5}
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("autopilot", ["ardupilot", "mixed"])
+def test_4_2_2_with_ardupilot_vehicles_flies_table_11(
+    tmp_path: Path, autopilot: str, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """All ArduPilot Copter mocks, and a mixed fleet (odd ids PX4): every
+    bridge recognises its vehicle's dialect from the HEARTBEAT, Table 11
+    comes out, and every UAV that keeps or gets a task reaches it."""
+    from dataclasses import replace
+
+    sc = load_scenario(config_path("paper_4_2_2.yaml"))
+    report = closed_loop(config_path("paper_4_2_2.yaml"), replace(sc.sitl, autopilot=autopilot),
+                         out=tmp_path, progress=False, all_autopilots=True)
+    assert not mp.active_children(), "a process was left running"
+    check_common(report)
+    final = {int(k): v["final_task"] for k, v in report["uavs"].items()}
+    assert final == {1: 2, 2: None, 3: None, 4: 4, 5: 3, 6: None, 7: 5}
+    want = {u: "ardupilot-copter" if autopilot == "ardupilot" or u % 2 == 0 else "px4"
+            for u in final}
+    assert {int(k): v["autopilot"] for k, v in report["uavs"].items()} == want
