@@ -17,9 +17,9 @@ from gcs_bridge.cli.common import count, fail, positive, warn
 from gcs_bridge.mavlink.codec import (
     GCS_COMPONENT_ID,
     GCS_SYSTEM_ID,
-    mavlink2,
     parse_signing_key,
 )
+from gcs_bridge.mavlink.dialect import dialect_of
 from gcs_bridge.mavlink.files import (
     MissionFileError,
     from_vehicle,
@@ -186,14 +186,17 @@ def run_upload(args: Any) -> int:
     t0 = time.monotonic()
 
     def start(mc: Any, now: float) -> None:
-        # ArduPilot keeps home in seq 0 and rewrites it: prepend it, skip it in the readback.
+        # ArduPilot keeps home in seq 0 and rewrites it: prepend it, skip it in
+        # the readback, and compare items as it stores them (mavlink.dialect).
         autopilot = adapter.autopilots.get(mc.target_system)
-        ardupilot = autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
+        dialect = dialect_of(autopilot, adapter.vehicle_types.get(mc.target_system))
+        mc.config = dialect.mission_config(mc.config)
         mc.upload(
             to_vehicle(mission, autopilot),
             now,
             verify=args.verify,
-            verify_from=1 if ardupilot else 0,
+            verify_from=dialect.first_seq,
+            same=dialect.same,
         )
 
     try:

@@ -187,7 +187,9 @@ class MavlinkAdapter:
                 self.conn.mav, signing_key, timestamp=signing_timestamp_from_unix(time.time())
             )
         self.session: VehicleSession | None = None
-        self.autopilots: dict[int, int] = {}  # system id -> MAV_AUTOPILOT, from heartbeats
+        # system id -> (MAV_AUTOPILOT, MAV_TYPE), from heartbeats
+        self.autopilots: dict[int, int] = {}
+        self.vehicle_types: dict[int, int] = {}
         self.listeners: list[Callable[[MavMessage, float], None]] = []
 
     # --- raw I/O ---------------------------------------------------------------
@@ -275,6 +277,7 @@ class MavlinkAdapter:
             ):
                 found.append(m.get_srcSystem())
                 self.autopilots[m.get_srcSystem()] = int(m.autopilot)
+                self.vehicle_types[m.get_srcSystem()] = int(m.type)
 
         self.listeners.append(on)
         next_beat = self.clock()

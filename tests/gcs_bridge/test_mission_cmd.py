@@ -73,3 +73,35 @@ def test_upload_verify_then_download(tmp_path: Path, capsys: pytest.CaptureFixtu
         assert load(again).items == tuple(items)
     finally:
         stop(proc)
+
+
+@pytest.mark.network
+@pytest.mark.timeout(90)
+def test_upload_verify_then_download_on_ardupilot(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """ArduPilot keeps home at seq 0 and stores items its own way (frame 3 for
+    6, altitude in cm): the upload puts the home first and verifies as the
+    vehicle stores items; the download gives the mission back without home."""
+    base = free_udp_base([2])
+    proc, _ = start_mock(base, [2], duration_s=60, autopilot="ardupilot")
+    try:
+        items = waypoints_to_items([(10.0 * i, -5.0 * i) for i in range(8)], ORIGIN, 30.0)
+        src = tmp_path / "in.plan"
+        save(MissionFile(tuple(items), home=(ORIGIN[0], ORIGIN[1], ORIGIN[2])), src)
+        conn = f"udpin://127.0.0.1:{base + 2}"
+        assert main(["upload", conn, str(src), "--verify", "--sysid", "2"]) == 0
+        assert "8 items uploaded and verified" in capsys.readouterr().err
+        dst = tmp_path / "out.plan"
+        assert main(["download", conn, str(dst), "--sysid", "2"]) == 0
+        got = load(dst)
+        assert [(i.command, i.x, i.y, i.z) for i in got.items] == [
+            (i.command, i.x, i.y, i.z) for i in items
+        ]
+        # the vehicle's own home (where it booted, 100 m east), not the file's
+        from planners.geo import local_to_geodetic
+
+        assert got.home is not None
+        assert got.home[:2] == pytest.approx(local_to_geodetic(100.0, 0.0, ORIGIN), abs=1e-6)
+    finally:
+        stop(proc)
