@@ -289,6 +289,7 @@ class CopterCore(VehicleCore):
 
     ap_mission: ApMissionServer
     copter: CopterParams
+    _reply_first: frozenset[int] = frozenset()  # ACK first, as this personality always did
 
     def __init__(self, config: VehicleConfig, now: float = 0.0) -> None:
         self.copter = config.copter

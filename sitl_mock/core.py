@@ -43,10 +43,21 @@ Commands (COMMAND_LONG or COMMAND_INT), each answered by COMMAND_ACK:
 ARM_DISARM 400, NAV_TAKEOFF 22, DO_SET_MODE 176 (PX4 custom AUTO.* modes, or
 base mode with AUTO_ENABLED and no custom flag = mission), MISSION_START 300,
 DO_SET_MISSION_CURRENT 224, NAV_RETURN_TO_LAUNCH 20, NAV_LAND 21,
-INJECT_FAILURE 420, REQUEST_MESSAGE 512, SET_MESSAGE_INTERVAL 511,
-REQUEST_AUTOPILOT_CAPABILITIES 520; anything else MAV_RESULT_UNSUPPORTED
-(REQUEST_PROTOCOL_VERSION too: pymavlink's `common` lacks PROTOCOL_VERSION, and
-a MAVLink 2 frame already tells the peer the version).
+DO_REPOSITION 192, DO_CHANGE_SPEED 178, DO_SET_HOME 179, INJECT_FAILURE 420,
+REQUEST_MESSAGE 512, SET_MESSAGE_INTERVAL 511, GET_MESSAGE_INTERVAL 510,
+REQUEST_AUTOPILOT_CAPABILITIES 520, REQUEST_PROTOCOL_VERSION 519 (PROTOCOL_VERSION,
+encoded by `ProtocolVersionMessage`: pymavlink's `common` lacks it),
+GET_HOME_POSITION 410; anything else MAV_RESULT_UNSUPPORTED. The SET_MODE
+message, PING and TIMESYNC are answered too. Results, texts and the PX4 source
+of each (Commander.cpp, mavlink_receiver.cpp, ...) are in the handlers'
+docstrings and docs/mock.md ("PX4 vehicle behaviour").
+
+PX4 commander behaviour (`Px4Params`): the vehicle idles in AUTO.LOITER (never
+AUTO.READY, which no PX4 navigation state maps to), refuses to arm for
+`preflight_s` after boot (0 by default, 3 s in `uav-replan mock`;
+TEMPORARILY_REJECTED, "Preflight Fail: ekf2 missing data"), disarms
+COM_DISARM_PRFLT after arming without a take-off and COM_DISARM_LAND after a
+landing, and reports system_status ACTIVE whenever armed (streams/HEARTBEAT.hpp).
 
 MAV_CMD_INJECT_FAILURE (param1 unit, param2 type, param3 instance, as PX4):
 
@@ -88,7 +99,7 @@ import math
 import struct
 from collections.abc import Callable, Iterable, Mapping
 from dataclasses import dataclass, field, replace
-from typing import Any, Literal, cast, get_args
+from typing import Any, ClassVar, Literal, cast, get_args
 
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -142,6 +153,25 @@ EXECUTED: dict[int, vm.Command] = {
 }
 
 
+# PX4 answers these requests with the message first, then the COMMAND_ACK
+# (MavlinkReceiver::handle_message_command_both sends before it acknowledges).
+REPLY_FIRST = frozenset({
+    M.MAV_CMD_REQUEST_MESSAGE, M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES,
+    M.MAV_CMD_REQUEST_PROTOCOL_VERSION, M.MAV_CMD_GET_HOME_POSITION,
+    M.MAV_CMD_GET_MESSAGE_INTERVAL,
+})
+# What PX4 says while the estimator has no data (EstimatorChecks::checkEstimatorStatus,
+# HealthAndArmingChecks/checks/estimatorCheck.cpp).
+PREFLIGHT_FAIL_TEXT = "Preflight Fail: ekf2 missing data"
+# PX4 modes that exist (px4_custom_mode.h) but are not modelled: UNSUPPORTED here.
+# Main: MANUAL 1, ALTCTL 2, POSCTL 3, ACRO 5, OFFBOARD 6, STABILIZED 7. AUTO sub modes
+# the commander switches to: FOLLOW_TARGET 8, PRECLAND 9, EXTERNAL1..8 11-18 (7 and
+# VTOL_TAKEOFF 10 are not in its switch: "Unsupported auto mode").
+PX4_MAIN_NOT_MODELLED = frozenset({1, 2, 3, 5, 6, 7})
+PX4_SUB_NOT_MODELLED = frozenset({8, 9, *range(11, 19)})
+PROTOCOL_VERSION_ID = 300  # MAVLINK_MSG_ID_PROTOCOL_VERSION (not in pymavlink's common)
+
+
 # PX4 parameter name -> (VehicleParams field it sets, MAV_PARAM_TYPE). Enough for
 # ground stations that read a few PX4 parameters; PARAM_SET of these takes effect.
 PARAMS: dict[str, tuple[str | None, int]] = {
@@ -183,6 +213,38 @@ class CopterParams:
 
 
 @dataclass(frozen=True)
+class Px4Params:
+    """PX4 commander timings of a vehicle with `autopilot="px4"` (ArduPilot ignores them).
+
+    `preflight_s` is not a PX4 parameter: PX4 refuses to arm while its
+    preflight checks fail, and in SITL they fail for the first seconds after
+    boot ("Preflight Fail: ekf2 missing data" until the estimator has data,
+    HealthAndArmingChecks/checks/estimatorCheck.cpp); the mock refuses for
+    this many simulated seconds. The library default is 0 (checks pass at
+    boot: in-process clients and tests that arm at once keep working);
+    `uav-replan mock` uses 3 s (`--preflight-s`), as PX4 SITL behaves.
+    `disarm_preflight_s` is COM_DISARM_PRFLT
+    (default 10 s: armed but no take-off within it -> disarm; <= 0 disables)
+    and `disarm_land_s` COM_DISARM_LAND (default 2 s on the ground after a
+    landing -> disarm; <= 0 disables), both from
+    src/modules/commander/commander_params.c, used by
+    Commander::handleAutoDisarm.
+    """
+
+    preflight_s: float = 0.0
+    disarm_preflight_s: float = 10.0
+    disarm_land_s: float = 2.0
+
+    def __post_init__(self) -> None:
+        for name in ("preflight_s", "disarm_preflight_s", "disarm_land_s"):
+            v = getattr(self, name)
+            if not math.isfinite(v):
+                raise ValueError(f"{name} must be finite, got {v}")
+        if self.preflight_s < 0:
+            raise ValueError(f"preflight_s must be >= 0, got {self.preflight_s}")
+
+
+@dataclass(frozen=True)
 class VehicleConfig:
     """One vehicle. Positions are metres on the scenario's local plane."""
 
@@ -197,6 +259,7 @@ class VehicleConfig:
     max_mission_distance_m: float = 50_000.0  # farther items are INVALID_PARAM5_X
     autopilot: Autopilot = "px4"  # "ardupilot": an ArduPilot Copter (sitl_mock.ardupilot)
     copter: CopterParams = field(default_factory=CopterParams)  # used when "ardupilot"
+    px4: Px4Params = field(default_factory=Px4Params)  # used when "px4"
 
     def __post_init__(self) -> None:
         if not 1 <= self.uav_id <= 255:
@@ -303,6 +366,18 @@ class VehicleCore:
         self._pending_faults = sorted(config.faults, key=lambda f: f.at_s)
         self.silent = False  # link loss: nothing in, nothing out
         self._started = False
+        # PX4 commander state (Commander.cpp; unused by the ArduPilot subclass).
+        self.px4 = config.px4
+        self._boot = now
+        self._armed_at: float | None = None
+        self._taken_off = False  # Commander::_have_taken_off_since_arming
+        self._landed_at: float | None = None  # landed after a take-off, still armed
+        self._shown_mode: vm.Mode | None = None  # reported while armed on the ground after landing
+        self._after_disarm = vm.Mode.HOLD  # UserModeIntention::_nav_state_after_disarming
+        self._cmd_int = False  # the command being handled came as COMMAND_INT
+        self._command_frame: int | None = None  # and its frame
+        if config.autopilot == "px4":
+            self.state = vm.set_mode(self.state, vm.Mode.HOLD)  # PX4 boots in AUTO.LOITER
         self._received = 0
         self._sent = 0
         self._garbage = 0
@@ -460,6 +535,58 @@ class VehicleCore:
         if self.state.current != before.current:
             self.mission.current = self.state.current
             out.append(self._mission_current())
+        self._px4_after_step(before, events, now, out)
+
+    def _px4_after_step(
+        self, before: vm.VehicleState, events: list[vm.Event], now: float, out: list[Any]
+    ) -> None:
+        """Landing and auto-disarm as PX4's commander (Commander.cpp).
+
+        The model disarms at touchdown; PX4 detects the landing ("Landing
+        detected", `landDetectorUpdate`), stays armed in its mode and disarms
+        COM_DISARM_LAND seconds later ("Disarmed by landing"); armed without a
+        take-off it disarms after COM_DISARM_PRFLT ("Disarmed by auto preflight
+        disarming", `handleAutoDisarm`). A disarm returns to the last armable
+        mode the user chose (`UserModeIntention::onDisarm`)."""
+        s = self.state
+        touched = any(isinstance(ev, vm.Landed) for ev in events)
+        if touched and before.armed and not s.armed and not self._no_fly():
+            out.append(_statustext(M.MAV_SEVERITY_INFO, "Landing detected"))
+            # Keep it armed and still on the ground (HOLD at its point) while PX4 waits.
+            self.state = s = replace(vm.set_mode(s, vm.Mode.HOLD), armed=True,
+                                     hold_point=(s.x, s.y, 0.0))
+            self._shown_mode = before.mode if before.mode is not vm.Mode.READY else vm.Mode.LAND
+            self._landed_at = now
+        if not s.armed:
+            if before.armed:  # disarmed by the model (NF fault on the ground)
+                self._armed_state_reset()
+            return
+        if not s.landed:
+            self._taken_off = True
+            self._landed_at = None
+            return
+        if self._no_fly():
+            return
+        p = self.px4
+        if self._taken_off:
+            if (self._landed_at is not None and p.disarm_land_s > 0
+                    and now - self._landed_at >= p.disarm_land_s - 1e-9):
+                self._px4_disarm("landing", out)
+        elif (p.disarm_preflight_s > 0 and self._armed_at is not None
+              and now - self._armed_at >= p.disarm_preflight_s - 1e-9):
+            self._px4_disarm("auto preflight disarming", out)
+
+    def _armed_state_reset(self) -> None:
+        self._armed_at = None
+        self._taken_off = False
+        self._landed_at = None
+        self._shown_mode = None
+
+    def _px4_disarm(self, reason: str, out: list[Any]) -> None:
+        """Commander::disarm: "Disarmed by <reason>", back to the after-disarm mode."""
+        self.state = vm.set_mode(vm.disarm(self.state), self._after_disarm)
+        self._armed_state_reset()
+        out.append(_statustext(M.MAV_SEVERITY_INFO, f"Disarmed by {reason}"))
 
     # -- personality hooks (PX4 here; sitl_mock.ardupilot overrides them) --------------
 
@@ -467,7 +594,7 @@ class VehicleCore:
         return MissionServer(position_check=self._position_check)
 
     def _heartbeat(self) -> Any:
-        return tm.heartbeat(self.state)
+        return tm.heartbeat(self.state, self._shown_mode, tm.px4_system_status(self.state))
 
     def _mission_current(self) -> Any:
         return tm.mission_current(self.state, self._started)
@@ -476,7 +603,34 @@ class VehicleCore:
         return _autopilot_version(self.sysid)
 
     def _on_other_message(self, msg: Any, now: float) -> list[Any]:
-        """A message no handler took (HEARTBEAT of the GCS, ...): PX4 says nothing."""
+        """PING, TIMESYNC and SET_MODE as PX4 (mavlink_receiver.cpp); anything
+        else no handler took (HEARTBEAT of the GCS, ...): PX4 says nothing."""
+        kind = msg.get_type()
+        if kind == "PING":
+            # handle_message_ping: a request (target 0/0) goes back to its sender with
+            # the same time_usec and seq; a ping addressed to us is a reply: no answer.
+            if msg.target_system == 0 and msg.target_component == 0:
+                return [M.MAVLink_ping_message(msg.time_usec, msg.seq, msg.get_srcSystem(),
+                                               msg.get_srcComponent())]
+            return []
+        if kind == "TIMESYNC":
+            # MavlinkTimesync::handle_message: tc1 == 0 is a request: tc1 = our time (ns
+            # since boot), ts1 echoed; tc1 > 0 is the answer to one of ours (none sent).
+            if msg.tc1 == 0:
+                return [M.MAVLink_timesync_message(int(now * 1e9), msg.ts1)]
+            return []
+        if kind == "SET_MODE":
+            # handle_message_set_mode: published as DO_SET_MODE (base mode, main, sub);
+            # the commander's answer goes out as a COMMAND_ACK for 176 like any other
+            # (mavlink_main.cpp sends every vehicle_command_ack not from external).
+            if msg.target_system not in (0, self.sysid):
+                return []
+            main, sub = (msg.custom_mode >> 16) & 0xFF, (msg.custom_mode >> 24) & 0xFF
+            extra: list[Any] = []
+            result = self._cmd_set_mode((float(msg.base_mode), float(main), float(sub)), extra)
+            ack = M.MAVLink_command_ack_message(M.MAV_CMD_DO_SET_MODE, result, 0, 0,
+                                                msg.get_srcSystem(), msg.get_srcComponent())
+            return [*extra, ack]
         return []
 
     def _stream_message(self, msg_id: int, now: float) -> Any | None:
@@ -503,6 +657,10 @@ class VehicleCore:
             return tm.gps_raw_int(s, o, now)
         if msg_id == M.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return self._autopilot_version()
+        if msg_id == PROTOCOL_VERSION_ID:
+            # Mavlink::send_protocol_version: version 200 on a MAVLink 2 link, min 100,
+            # max 200; the mock has no git hashes (zeros).
+            return ProtocolVersionMessage(200, 100, 200, bytes(8), bytes(8))
         return None
 
     def _on_message(self, msg: Any, now: float) -> list[Any]:
@@ -520,10 +678,14 @@ class VehicleCore:
         if kind == "COMMAND_LONG":
             params = (msg.param1, msg.param2, msg.param3, msg.param4, msg.param5, msg.param6,
                       msg.param7)
+            self._cmd_int = False
+            self._command_frame = None
             return self._on_command(msg, msg.command, params, now)
         if kind == "COMMAND_INT":
             params = (msg.param1, msg.param2, msg.param3, msg.param4, float(msg.x),
                       float(msg.y), msg.z)
+            self._cmd_int = True
+            self._command_frame = int(msg.frame)
             return self._on_command(msg, msg.command, params, now)
         return self._on_other_message(msg, now)
 
@@ -633,7 +795,11 @@ class VehicleCore:
                 result = int(M.MAV_RESULT_DENIED)
         ack = M.MAVLink_command_ack_message(command, result, 0, 0, msg.get_srcSystem(),
                                             msg.get_srcComponent())
+        if command in self._reply_first:
+            return [*extra, ack]
         return [ack, *extra]
+
+    _reply_first: frozenset[int] = frozenset()  # PX4 sets it below the class
 
     @functools.cached_property
     def _handlers(self) -> dict[int, Callable[[tuple[float, ...], list[Any]], int]]:
@@ -646,12 +812,20 @@ class VehicleCore:
             M.MAV_CMD_DO_SET_MODE: self._cmd_set_mode,
             M.MAV_CMD_MISSION_START: self._cmd_mission_start,
             M.MAV_CMD_DO_SET_MISSION_CURRENT: self._cmd_set_current,
-            M.MAV_CMD_NAV_RETURN_TO_LAUNCH: lambda p, e: self._mode(vm.Mode.RTL),
-            M.MAV_CMD_NAV_LAND: lambda p, e: self._mode(vm.Mode.LAND),
+            M.MAV_CMD_NAV_RETURN_TO_LAUNCH: lambda p, e: self._mode(vm.Mode.RTL, e),
+            M.MAV_CMD_NAV_LAND: lambda p, e: self._mode(vm.Mode.LAND, e),
             M.MAV_CMD_INJECT_FAILURE: self._cmd_inject,
             M.MAV_CMD_REQUEST_MESSAGE: self._cmd_request_message,
-            M.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_interval,
-            M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: lambda p, e: self._request(148, e),
+            M.MAV_CMD_SET_MESSAGE_INTERVAL: self._cmd_px4_interval,
+            M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES: lambda p, e: self._px4_request(148, e),
+            M.MAV_CMD_DO_REPOSITION: self._cmd_reposition,
+            M.MAV_CMD_DO_CHANGE_SPEED: self._cmd_change_speed,
+            M.MAV_CMD_DO_SET_HOME: self._cmd_set_home,
+            M.MAV_CMD_REQUEST_PROTOCOL_VERSION: lambda p, e: self._px4_request(
+                PROTOCOL_VERSION_ID, e),
+            M.MAV_CMD_GET_MESSAGE_INTERVAL: self._cmd_get_interval,
+            M.MAV_CMD_GET_HOME_POSITION: lambda p, e: self._px4_request(
+                M.MAVLINK_MSG_ID_HOME_POSITION, e),
         }
 
     def _no_fly(self) -> bool:
@@ -659,15 +833,47 @@ class VehicleCore:
         return f is not None and f.no_fly
 
     def _cmd_arm(self, p: tuple[float, ...], extra: list[Any]) -> int:
-        if p[0] >= 0.5:
-            if self._no_fly():
-                return int(M.MAV_RESULT_DENIED)
-            if not self.state.armed:
-                self.state = vm.arm(self.state)
+        """Commander::handle_command (COMPONENT_ARM_DISARM), `arm`, `disarm`.
+
+        lroundf(param1) must be 1 or 0, else "Unsupported ARM_DISARM param"
+        and UNSUPPORTED. A refused transition is TEMPORARILY_REJECTED: arming
+        while the preflight checks fail (the first `Px4Params.preflight_s`
+        seconds: "Preflight Fail: ekf2 missing data"; a GCS arm runs the checks
+        even with param2 = 21196, `arm(reason, from_external || !forced)`),
+        disarming in the air without 21196 ("Disarming denied: not landed").
+        Already armed / disarmed: ACCEPTED (TRANSITION_NOT_CHANGED).
+        """
+        action = _lround(p[0])
+        if action not in (0, 1):
+            extra.append(_statustext(M.MAV_SEVERITY_CRITICAL,
+                                     f"Unsupported ARM_DISARM param: {p[0]:.3f}"))
+            return int(M.MAV_RESULT_UNSUPPORTED)
+        forced = _lround(p[1]) == 21196
+        if action == 1:
+            return self._px4_arm(extra)
+        if not self.state.armed:
             return int(M.MAV_RESULT_ACCEPTED)
-        if not self.state.landed and int(p[1]) != 21196:  # 21196: PX4's forced disarm
-            return int(M.MAV_RESULT_DENIED)
-        self.state = vm.disarm(self.state)
+        if not self.state.landed and not forced:
+            extra.append(_statustext(M.MAV_SEVERITY_CRITICAL, "Disarming denied: not landed"))
+            return int(M.MAV_RESULT_TEMPORARILY_REJECTED)
+        self._px4_disarm("external command", extra)
+        return int(M.MAV_RESULT_ACCEPTED)
+
+    def _px4_arm(self, extra: list[Any], reason: str = "external command") -> int:
+        if self.state.armed:
+            return int(M.MAV_RESULT_ACCEPTED)
+        if self._last_step - self._boot < self.px4.preflight_s - 1e-9:
+            extra.append(_statustext(M.MAV_SEVERITY_CRITICAL, PREFLIGHT_FAIL_TEXT))
+            return int(M.MAV_RESULT_TEMPORARILY_REJECTED)
+        if self._no_fly():
+            extra.append(_statustext(M.MAV_SEVERITY_CRITICAL,
+                                     "Preflight Fail: vehicle fault (mock)"))
+            return int(M.MAV_RESULT_TEMPORARILY_REJECTED)
+        self.state = vm.arm(self.state)
+        self._armed_at = self._last_step
+        self._taken_off = not self.state.landed
+        self._landed_at = None
+        extra.append(_statustext(M.MAV_SEVERITY_INFO, f"Armed by {reason}"))
         return int(M.MAV_RESULT_ACCEPTED)
 
     def _cmd_takeoff(self, p: tuple[float, ...], extra: list[Any]) -> int:
@@ -676,40 +882,161 @@ class VehicleCore:
         alt = self.params.takeoff_alt_m
         if math.isfinite(p[6]) and p[6] - self.config.origin[2] >= 1.0:
             alt = p[6] - self.config.origin[2]  # PX4: param7 is AMSL
+        self._shown_mode = None
         self.state = vm.takeoff(self.state, alt)
         return int(M.MAV_RESULT_ACCEPTED)
 
-    def _mode(self, mode: vm.Mode) -> int:
-        if mode is vm.Mode.MISSION and not self.state.mission:
-            return int(M.MAV_RESULT_DENIED)
-        if self._no_fly() and mode is not vm.Mode.LAND:
-            return int(M.MAV_RESULT_DENIED)
-        if mode is vm.Mode.MISSION:
+    def _mode(self, mode: vm.Mode, extra: list[Any] | None = None) -> int:
+        """UserModeIntention::change: always allowed while disarmed; armed, the mode
+        must be able to run (a mission needs one; a vehicle with an NF fault can
+        only land), else TEMPORARILY_REJECTED (Commander.cpp). HOLD and MISSION
+        are remembered as the mode to return to after disarming
+        (`_nav_state_after_disarming`; RTL and LAND prevent arming, take-off is
+        not kept)."""
+        if self.state.armed:
+            if mode is vm.Mode.MISSION and not self.state.mission:
+                return int(M.MAV_RESULT_TEMPORARILY_REJECTED)
+            if self._no_fly() and mode is not vm.Mode.LAND:
+                return int(M.MAV_RESULT_TEMPORARILY_REJECTED)
+        if mode is vm.Mode.MISSION and self.state.mission:
             self._started = True
+        if mode in (vm.Mode.HOLD, vm.Mode.MISSION):
+            self._after_disarm = mode
+        if mode is vm.Mode.RTL and extra is not None:
+            extra.append(_statustext(M.MAV_SEVERITY_INFO, "Returning to launch"))
+        if mode is vm.Mode.LAND and extra is not None:
+            extra.append(_statustext(M.MAV_SEVERITY_INFO, "Landing at current position"))
+        self._shown_mode = None
         self.state = vm.set_mode(self.state, mode)
         return int(M.MAV_RESULT_ACCEPTED)
 
     def _cmd_set_mode(self, p: tuple[float, ...], extra: list[Any]) -> int:
-        base = int(p[0])
+        """Commander::handle_command (DO_SET_MODE), also for the SET_MODE message.
+
+        With CUSTOM_MODE_ENABLED: main AUTO with sub LOITER 3, MISSION 4, RTL 5,
+        TAKEOFF 2, LAND 6 (0 = MISSION); any other AUTO sub mode (READY 1
+        included) is "Unsupported auto mode", TEMPORARILY_REJECTED; an unknown
+        main mode changes nothing and is ACCEPTED. Without it, AUTO_ENABLED
+        selects the mission. Manual, position, offboard, follow-target and
+        precision-land modes are not modelled: UNSUPPORTED (PX4 would switch).
+        """
+        if not all(math.isfinite(v) for v in p[:3]):
+            return int(M.MAV_RESULT_DENIED)
+        base, main, sub = int(p[0]) & 0xFF, int(p[1]) & 0xFF, int(p[2]) & 0xFF
         if base & M.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-            main, sub = int(p[1]), int(p[2])
-            if main != tm.PX4_MAIN_AUTO or sub not in tm.SUB_TO_MODE:
-                return int(M.MAV_RESULT_UNSUPPORTED)  # manual/offboard modes are not modelled
-            mode = tm.SUB_TO_MODE[sub]
-            if mode is vm.Mode.READY:
-                mode = vm.Mode.HOLD
-            return self._mode(mode)
+            if main == tm.PX4_MAIN_AUTO:
+                if sub == 0:
+                    return self._mode(vm.Mode.MISSION, extra)
+                if sub in tm.SUB_TO_MODE and tm.SUB_TO_MODE[sub] is not vm.Mode.READY:
+                    return self._mode(tm.SUB_TO_MODE[sub], extra)
+                if sub in PX4_SUB_NOT_MODELLED:
+                    return int(M.MAV_RESULT_UNSUPPORTED)
+                extra.append(_statustext(M.MAV_SEVERITY_CRITICAL, "Unsupported auto mode"))
+                return int(M.MAV_RESULT_TEMPORARILY_REJECTED)
+            if main in PX4_MAIN_NOT_MODELLED:
+                return int(M.MAV_RESULT_UNSUPPORTED)
+            return int(M.MAV_RESULT_ACCEPTED)  # desired_nav_state stays MAX: nothing changes
         if base & M.MAV_MODE_FLAG_AUTO_ENABLED:
-            return self._mode(vm.Mode.MISSION)
-        return int(M.MAV_RESULT_UNSUPPORTED)
+            return self._mode(vm.Mode.MISSION, extra)
+        if base & M.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED:
+            return int(M.MAV_RESULT_UNSUPPORTED)  # POSCTL / STAB / MANUAL: not modelled
+        return int(M.MAV_RESULT_ACCEPTED)
 
     def _cmd_mission_start(self, p: tuple[float, ...], extra: list[Any]) -> int:
+        """Commander::handle_command (MISSION_START): no valid mission DENIED with
+        "Mission start denied! No valid mission"; param1 not in -1 .. count-1
+        DENIED; then AUTO.MISSION and arm, TEMPORARILY_REJECTED if either is
+        refused (the arm runs the preflight checks)."""
         if not self.state.mission:
+            extra.append(_statustext(M.MAV_SEVERITY_CRITICAL,
+                                     "Mission start denied! No valid mission"))
             return int(M.MAV_RESULT_DENIED)
-        first = int(p[0]) if math.isfinite(p[0]) else 0
+        if not (math.isfinite(p[0]) and -1 <= p[0] < len(self.state.mission)):
+            return int(M.MAV_RESULT_DENIED)
+        first = int(p[0])
         if 0 <= first < len(self.state.mission):
             self._set_current(first)
-        return self._mode(vm.Mode.MISSION)
+        if self._mode(vm.Mode.MISSION, extra) != M.MAV_RESULT_ACCEPTED:
+            return int(M.MAV_RESULT_TEMPORARILY_REJECTED)
+        if self._px4_arm(extra, "mission start") != M.MAV_RESULT_ACCEPTED:
+            return int(M.MAV_RESULT_TEMPORARILY_REJECTED)
+        return int(M.MAV_RESULT_ACCEPTED)
+
+    def _latlon(self, p: tuple[float, ...]) -> tuple[float, float]:
+        """params 5/6 in degrees: COMMAND_INT's x/y are degrees x 1e7
+        (MavlinkReceiver::handle_message_command_int divides by 1e7)."""
+        if self._cmd_int:
+            return p[4] / 1e7, p[5] / 1e7
+        return p[4], p[5]
+
+    def _altitude_amsl(self, p: tuple[float, ...], frame: int | None) -> float:
+        """param7 as metres AMSL: COMMAND_LONG and COMMAND_INT frames 0/5 are AMSL;
+        COMMAND_INT frames 3/6 are above home (the mock's home is at the origin's
+        altitude)."""
+        if frame in (M.MAV_FRAME_GLOBAL_RELATIVE_ALT, M.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT):
+            return p[6] + self.config.origin[2]
+        return p[6]
+
+    def _cmd_reposition(self, p: tuple[float, ...], extra: list[Any]) -> int:
+        """DO_REPOSITION (192). Commander::handle_command: param2 must be exactly
+        MAV_DO_REPOSITION_FLAGS_CHANGE_MODE (1), else UNSUPPORTED; then
+        AUTO.LOITER, TEMPORARILY_REJECTED if that is refused. Navigator
+        (navigator_main.cpp): armed, it flies to param5/6/7 (lat, lon, alt
+        AMSL; NaN keeps the current value) and holds there; disarmed, only the
+        mode changes. Accepted as COMMAND_LONG and COMMAND_INT (frames 0, 3, 5,
+        6; others UNSUPPORTED)."""
+        flags = int(p[1]) if math.isfinite(p[1]) else 0
+        if flags & 1 == 0 or flags & ~1:
+            return int(M.MAV_RESULT_UNSUPPORTED)
+        frame = self._command_frame
+        if frame is not None and frame not in (0, 3, 5, 6):
+            return int(M.MAV_RESULT_UNSUPPORTED)
+        result = self._mode(vm.Mode.HOLD, extra)
+        if result != M.MAV_RESULT_ACCEPTED:
+            return int(M.MAV_RESULT_TEMPORARILY_REJECTED)
+        s = self.state
+        if not s.armed or s.landed:
+            return result
+        lat, lon = self._latlon(p)
+        x, y = s.x, s.y
+        if math.isfinite(lat) and math.isfinite(lon):
+            x, y = geodetic_to_local(lat, lon, self.config.origin)
+        alt = s.alt
+        if math.isfinite(p[6]):
+            alt = max(1.0, self._altitude_amsl(p, frame) - self.config.origin[2])
+        self.state = replace(s, hold_point=(x, y, alt))
+        return result
+
+    def _cmd_change_speed(self, p: tuple[float, ...], extra: list[Any]) -> int:
+        """DO_CHANGE_SPEED (178) as a command: the commander leaves it to the
+        navigator (Commander.cpp), which sets the cruise speed to param2 when it
+        is > 0 and resets it otherwise (navigator_main.cpp), ACCEPTED."""
+        speed = p[1] if math.isfinite(p[1]) and p[1] > 0 else None
+        self.state = replace(self.state, speed_mps=speed)
+        return int(M.MAV_RESULT_ACCEPTED)
+
+    def _cmd_set_home(self, p: tuple[float, ...], extra: list[Any]) -> int:
+        """DO_SET_HOME (179), Commander::handle_command: param1 > 0.5 uses the
+        current position; otherwise param5/6/7 (lat, lon, alt) must be finite,
+        else DENIED. ACCEPTED; a HOME_POSITION follows."""
+        if math.isfinite(p[0]) and p[0] > 0.5:
+            home = (self.state.x, self.state.y)
+        else:
+            lat, lon = self._latlon(p)
+            if not (math.isfinite(lat) and math.isfinite(lon) and math.isfinite(p[6])):
+                return int(M.MAV_RESULT_DENIED)
+            home = geodetic_to_local(lat, lon, self.config.origin)
+        self.state = replace(self.state, home=home)
+        return int(M.MAV_RESULT_ACCEPTED)
+
+    def _cmd_get_interval(self, p: tuple[float, ...], extra: list[Any]) -> int:
+        """GET_MESSAGE_INTERVAL (510), MavlinkReceiver::get_message_interval:
+        ACCEPTED and MESSAGE_INTERVAL(id, interval in us of the running stream,
+        0 when it does not stream)."""
+        msg_id = _lround(p[0]) or 0
+        iv = self.intervals.get(msg_id, 0.0)
+        extra.append(M.MAVLink_message_interval_message(msg_id, round(iv * 1e6)))
+        return int(M.MAV_RESULT_ACCEPTED)
 
     def _cmd_set_current(self, p: tuple[float, ...], extra: list[Any]) -> int:
         seq = int(p[0]) if math.isfinite(p[0]) else -1
@@ -755,14 +1082,32 @@ class VehicleCore:
         return int(M.MAV_RESULT_ACCEPTED)
 
     def _request(self, msg_id: int, extra: list[Any]) -> int:
+        """The message and ACCEPTED; UNSUPPORTED for one the vehicle cannot send
+        (each personality maps that to its own result)."""
         m = self._stream_message(msg_id, self._last_step)
         if m is None:
             return int(M.MAV_RESULT_UNSUPPORTED)
         extra.append(m)
         return int(M.MAV_RESULT_ACCEPTED)
 
+    def _px4_request(self, msg_id: int, extra: list[Any]) -> int:
+        """MavlinkReceiver::handle_request_message_command (REQUEST_MESSAGE and the
+        legacy requests 410, 519, 520): the message, ACCEPTED; one the vehicle
+        cannot send: DENIED."""
+        r = self._request(msg_id, extra)
+        return int(M.MAV_RESULT_DENIED) if r == M.MAV_RESULT_UNSUPPORTED else r
+
     def _cmd_request_message(self, p: tuple[float, ...], extra: list[Any]) -> int:
-        return self._request(int(p[0]), extra)
+        return self._px4_request(_lround(p[0]) or 0, extra)
+
+    def _cmd_px4_interval(self, p: tuple[float, ...], extra: list[Any]) -> int:
+        """SET_MESSAGE_INTERVAL (511), MavlinkReceiver::set_message_interval:
+        HEARTBEAT or a message with no stream FAILED; -1 stops, 0 restores the
+        default."""
+        if int(p[0]) == M.MAVLINK_MSG_ID_HEARTBEAT:
+            return int(M.MAV_RESULT_FAILED)
+        r = self._cmd_interval(p, extra)
+        return int(M.MAV_RESULT_FAILED) if r == M.MAV_RESULT_UNSUPPORTED else r
 
     def _cmd_interval(self, p: tuple[float, ...], extra: list[Any]) -> int:
         msg_id, us = int(p[0]), p[1]
@@ -805,6 +1150,60 @@ class _Codec(mavlink.MAVLink):  # type: ignore[misc]
         return bool(super().check_signature(msgbuf, srcSystem, srcComponent))
 
 
+def _lround(v: float) -> int | None:
+    """C's lroundf (half away from zero); None for NaN or infinity."""
+    if not math.isfinite(v):
+        return None
+    return int(math.copysign(math.floor(abs(v) + 0.5), v))
+
+
+def _statustext(severity: int, text: str) -> Any:
+    return M.MAVLink_statustext_message(severity, text.encode()[:50])
+
+
+class ProtocolVersionMessage(mavlink.MAVLink_message):  # type: ignore[misc]
+    """PROTOCOL_VERSION (#300), missing from pymavlink's `common`: version,
+    min_version, max_version (uint16), spec_version_hash, library_version_hash
+    (uint8[8]); CRC extra 217. Register it in a decoder with
+    `mavlink.mavlink_map[300] = ProtocolVersionMessage` to read it."""
+
+    id = PROTOCOL_VERSION_ID
+    msgname = "PROTOCOL_VERSION"
+    fieldnames: ClassVar[list[str]] = ["version", "min_version", "max_version",
+                                       "spec_version_hash", "library_version_hash"]
+    ordered_fieldnames: ClassVar[list[str]] = fieldnames
+    fieldtypes: ClassVar[list[str]] = ["uint16_t", "uint16_t", "uint16_t", "uint8_t", "uint8_t"]
+    fielddisplays_by_name: ClassVar[dict[str, str]] = {}
+    fieldenums_by_name: ClassVar[dict[str, str]] = {}
+    fieldunits_by_name: ClassVar[dict[str, str]] = {}
+    native_format = bytearray(b"<HHHBB")
+    orders: ClassVar[list[int]] = [0, 1, 2, 3, 4]
+    lengths: ClassVar[list[int]] = [1, 1, 1, 8, 8]
+    array_lengths: ClassVar[list[int]] = [0, 0, 0, 8, 8]
+    crc_extra = 217
+    unpacker = struct.Struct("<HHH8B8B")
+    instance_field = None
+    instance_offset = -1
+
+    def __init__(self, version: int, min_version: int, max_version: int,
+                 spec_version_hash: bytes, library_version_hash: bytes) -> None:
+        mavlink.MAVLink_message.__init__(self, PROTOCOL_VERSION_ID, "PROTOCOL_VERSION")
+        self._fieldnames = self.fieldnames
+        self._instance_field = None
+        self._instance_offset = -1
+        self.version = version
+        self.min_version = min_version
+        self.max_version = max_version
+        self.spec_version_hash = spec_version_hash
+        self.library_version_hash = library_version_hash
+
+    def pack(self, mav: Any, force_mavlink1: bool = False) -> bytes:
+        payload = self.unpacker.pack(
+            self.version, self.min_version, self.max_version, *bytes(self.spec_version_hash),
+            *bytes(self.library_version_hash))
+        return bytes(self._pack(mav, self.crc_extra, payload, force_mavlink1=force_mavlink1))
+
+
 class _GoSilent:
     """Marker in an output list: encode what precedes, then drop the link."""
 
@@ -820,3 +1219,6 @@ def _autopilot_version(sysid: int) -> Any:
         caps, 0x010E0000, 0, 0, 0, [0] * 8, [0] * 8, [0] * 8, 0, 0, 1000 + sysid, [0] * 18,
     )
 
+
+
+VehicleCore._reply_first = REPLY_FIRST

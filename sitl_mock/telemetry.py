@@ -15,6 +15,8 @@ How faults appear in telemetry (the bridge decodes exactly this):
 | NF, heartbeat stopped  | silence: every message stops (a dead vehicle)                      |
 | link loss (MAVLINK OFF)| silence: every message stops; it flies on and ignores all input    |
 
+The PX4 personality reports the healthy rows by arming instead (`px4_system_status`:
+STANDBY disarmed, ACTIVE armed, as PX4's HEARTBEAT.hpp); ArduPilot's as above.
 (b) only for a battery cause (BATTERY WRONG); 0 for a motor cause (MOTOR SLOW).
 * BATTERY for a battery cause, MOTOR_OUTPUTS for a motor cause.
 Heartbeat stopped: INJECT_FAILURE OFF with param6 = 1, or a scheduled NF fault
@@ -83,6 +85,16 @@ def system_status(s: VehicleState) -> int:
     return int(_S.MAV_STATE_STANDBY if s.landed else _S.MAV_STATE_ACTIVE)
 
 
+def px4_system_status(s: VehicleState) -> int:
+    """PX4's HEARTBEAT.system_status (src/modules/mavlink/streams/HEARTBEAT.hpp):
+    ACTIVE whenever armed (CRITICAL in failsafe), STANDBY when disarmed. The
+    fault rows of the table above override it (CRITICAL for AF, EMERGENCY for
+    NF), as the bridge reads them."""
+    if s.fault is not None:
+        return int(_S.MAV_STATE_EMERGENCY if s.fault.no_fly else _S.MAV_STATE_CRITICAL)
+    return int(_S.MAV_STATE_ACTIVE if s.armed else _S.MAV_STATE_STANDBY)
+
+
 def battery_percent(s: VehicleState, p: VehicleParams) -> int:
     return max(0, min(100, round(100.0 * s.energy_m / p.full_range_m)))
 
@@ -142,13 +154,18 @@ def _current_ca(s: VehicleState) -> int:
 # -- messages --------------------------------------------------------------------
 
 
-def heartbeat(s: VehicleState) -> Any:
+def heartbeat(s: VehicleState, mode: Mode | None = None, status: int | None = None) -> Any:
+    """PX4 HEARTBEAT: CUSTOM_MODE_ENABLED always, AUTO | GUIDED | STABILIZE in
+    every AUTO mode (flag_control_auto_enabled), SAFETY_ARMED when armed
+    (streams/HEARTBEAT.hpp); `mode` overrides the reported mode, `status` the
+    system_status (default `system_status(s)`)."""
     base = _S.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | _S.MAV_MODE_FLAG_AUTO_ENABLED \
         | _S.MAV_MODE_FLAG_GUIDED_ENABLED | _S.MAV_MODE_FLAG_STABILIZE_ENABLED
     if s.armed:
         base |= _S.MAV_MODE_FLAG_SAFETY_ARMED
     return _S.MAVLink_heartbeat_message(
-        _S.MAV_TYPE_QUADROTOR, _S.MAV_AUTOPILOT_PX4, base, custom_mode(s.mode), system_status(s), 3
+        _S.MAV_TYPE_QUADROTOR, _S.MAV_AUTOPILOT_PX4, base, custom_mode(mode or s.mode),
+        system_status(s) if status is None else status, 3,
     )
 
 
@@ -210,10 +227,13 @@ def extended_sys_state(s: VehicleState) -> Any:
 
 
 def mission_current(s: VehicleState, started: bool) -> Any:
+    """PX4's MISSION_CURRENT (mavlink_mission.cpp `send_mission_current`): with
+    no mission total is UINT16_MAX and mission_state UNKNOWN."""
     total = len(s.mission)
     if total == 0:
-        state = _S.MISSION_STATE_NO_MISSION
-    elif s.mission_done:
+        return _S.MAVLink_mission_current_message(
+            0, 0xFFFF, _S.MISSION_STATE_UNKNOWN, 1 if s.mode is Mode.MISSION else 2)
+    if s.mission_done:
         state = _S.MISSION_STATE_COMPLETE
     elif s.mode is Mode.MISSION and s.armed:
         state = _S.MISSION_STATE_ACTIVE

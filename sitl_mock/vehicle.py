@@ -30,7 +30,7 @@ logger = logging.getLogger(__name__)
 class Mode(Enum):
     """Flight modes, named after the PX4 modes they are reported as."""
 
-    READY = "ready"  # AUTO.READY: on the ground, waiting
+    READY = "ready"  # on the ground, waiting (PX4 never reports it: its core shows HOLD)
     TAKEOFF = "takeoff"  # AUTO.TAKEOFF: climb to the take-off altitude, then hold
     HOLD = "hold"  # AUTO.LOITER: hold position
     MISSION = "mission"  # AUTO.MISSION: fly the mission item by item
@@ -494,9 +494,10 @@ def _move(
     tx, ty, talt = target
     dx, dy = tx - s.x, ty - s.y
     dist = math.hypot(dx, dy)
-    # Horizontal: desired speed slows down to stop at the target. A mission's
-    # DO_CHANGE_SPEED replaces the cruise speed while the mission flies.
-    cruise = s.speed_mps if s.speed_mps and s.mode is Mode.MISSION else p.cruise_speed_mps
+    # Horizontal: desired speed slows down to stop at the target. DO_CHANGE_SPEED
+    # (a mission item, or PX4's command) replaces the cruise speed in mission and hold.
+    cruise = s.speed_mps if s.speed_mps and s.mode in (Mode.MISSION, Mode.HOLD) \
+        else p.cruise_speed_mps
     v_des = min(cruise, math.sqrt(2.0 * p.max_accel_mps2 * dist), dist / h)
     speed = s.speed
     heading = s.heading

@@ -18,6 +18,10 @@ vehicle's own port instead (the vehicle answers whoever last talked to it);
 with a 0.0.0.0 bind and a remote GCS, `connect_out` keeps 0.0.0.0: use the
 address at which the GCS reaches this machine.
 
+PX4 vehicles refuse to arm for `--preflight-s` simulated seconds after boot
+(default 3: TEMPORARILY_REJECTED with "Preflight Fail: ekf2 missing data", as
+PX4 SITL while its preflight checks fail); retry, as against PX4.
+
 `--autopilot px4|ardupilot` (default px4) picks what every vehicle behaves
 as: PX4 (custom modes, PX4's mission rules, atomic uploads) or ArduPilot
 Copter (Copter mode numbers, mission seq 0 = home, uploads written item by
@@ -61,10 +65,11 @@ from sitl_mock.adapter import (
     Fleet,
     signing_timestamp_now,
 )
-from sitl_mock.core import AUTOPILOTS, VehicleConfig, scenario_vehicles
+from sitl_mock.core import AUTOPILOTS, Px4Params, VehicleConfig, scenario_vehicles
 from sitl_mock.vehicle import VehicleParams
 
 MAX_VEHICLES = 255  # MAVLink system ids
+PREFLIGHT_S = 3.0  # PX4 SITL refuses to arm for the first seconds after boot
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -123,6 +128,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "(ArduPilot Copter). The UDP layout stays base+ID for both; real ArduPilot SITL "
         "instance N serves TCP 5760+10N (SERIAL0) and sim_vehicle.py's MAVProxy sends UDP "
         "to 14550+10N and 14551+10N",
+    )
+    parser.add_argument(
+        "--preflight-s", type=non_negative, default=PREFLIGHT_S, metavar="S",
+        help="PX4: arming is refused (TEMPORARILY_REJECTED, \"Preflight Fail: ekf2 missing "
+        "data\") for this many simulated seconds after boot, as PX4 SITL while its "
+        "preflight checks fail (default %(default)g; 0: armable at once)",
     )
     parser.add_argument(
         "--nf-heartbeat", choices=("keep", "stop"), default="keep",
@@ -184,6 +195,7 @@ def build_configs(args: argparse.Namespace) -> list[VehicleConfig]:
     key = parse_signing_key(args.signing_key) if args.signing_key else None
     ts = signing_timestamp_now()
     hb = args.nf_heartbeat == "keep"
+    px4 = Px4Params(preflight_s=args.preflight_s)
     if args.scenario:
         if args.count is not None:
             raise ValueError("give a scenario or --count, not both")
@@ -191,13 +203,14 @@ def build_configs(args: argparse.Namespace) -> list[VehicleConfig]:
         return scenario_vehicles(
             load_scenario(args.scenario), cruise_speed_mps=args.cruise_speed,
             autopilot=args.autopilot, signing_key=key, signing_timestamp=ts, nf_heartbeat=hb,
+            px4=px4,
         )
     params = VehicleParams(cruise_speed_mps=args.cruise_speed or 10.0)
     n = 3 if args.count is None else args.count
     return [
         VehicleConfig(uav_id=i, position=((i - 1) * args.spacing, 0.0), params=params,
                       signing_key=key, signing_timestamp=ts, nf_heartbeat=hb,
-                      autopilot=args.autopilot)
+                      autopilot=args.autopilot, px4=px4)
         for i in range(1, n + 1)
     ]
 

@@ -355,7 +355,6 @@ def test_wp_set_moves_the_current_item_and_wp_clear_empties_the_vehicle(
     assert items == [] and current.seq == 0
 
 
-@pytest.mark.xfail(strict=True, reason="mock reports AUTO.READY: issue 14")
 def test_idle_on_the_ground_mavproxy_shows_a_px4_mode(gcs: MavProxy) -> None:
     # PX4 idles in AUTO.LOITER (UserModeIntention.hpp); it never sends AUTO.READY,
     # for which pymavlink has no name ("UNKNOWN").
@@ -384,17 +383,46 @@ def test_commanded_modes_have_px4_names(gcs: MavProxy, tmp_path: Path) -> None:
     assert "UNKNOWN" not in announced[1:], announced  # [0]: the idle mode, see above
 
 
+def arm_when_ready(gcs: MavProxy, patience_s: float = 15.0) -> int:
+    """`arm throttle` until ACCEPTED: PX4 answers TEMPORARILY_REJECTED with
+    "Preflight Fail: ..." while its preflight checks fail after boot
+    (Commander.cpp); the offset of the output after the accepted attempt."""
+    deadline = time.monotonic() + patience_s
+    while True:
+        mark = gcs.send("arm throttle")
+        ack = gcs.expect(r"Got COMMAND_ACK: COMPONENT_ARM_DISARM: (\w+)", mark)
+        if ack.group(1) == "ACCEPTED":
+            return mark
+        assert ack.group(1) == "TEMPORARILY_REJECTED", gcs.tail()
+        gcs.expect(r"Preflight Fail: ekf2 missing data")  # MAVProxy prints a repeat once
+        assert time.monotonic() < deadline, gcs.tail()
+        time.sleep(1.0)
+
+
 def test_arm_throttle_arms_and_disarm_disarms(gcs: MavProxy) -> None:
     assert int(gcs.status("HEARTBEAT")["base_mode"]) & 128 == 0
 
-    mark = gcs.send("arm throttle")
-    ack = gcs.expect(r"Got COMMAND_ACK: COMPONENT_ARM_DISARM: (\w+)", mark)
-    assert ack.group(1) == "ACCEPTED"
+    mark = arm_when_ready(gcs)
     gcs.expect(r"(?:^|> )ARMED$", mark)  # from the next HEARTBEAT
-    assert int(gcs.status("HEARTBEAT", mark)["base_mode"]) & 128  # MAV_MODE_FLAG_SAFETY_ARMED
+    hb = gcs.status("HEARTBEAT", mark)
+    assert int(hb["base_mode"]) & 128  # MAV_MODE_FLAG_SAFETY_ARMED
+    assert int(hb["system_status"]) == 4  # MAV_STATE_ACTIVE whenever armed (HEARTBEAT.hpp)
 
     mark = gcs.send("disarm")
     ack = gcs.expect(r"Got COMMAND_ACK: COMPONENT_ARM_DISARM: (\w+)", mark)
     assert ack.group(1) == "ACCEPTED"
     gcs.expect(r"(?:^|> )DISARMED$", mark)
     assert int(gcs.status("HEARTBEAT", mark)["base_mode"]) & 128 == 0
+
+
+def test_home_position_on_request_and_mission_current_without_a_mission(gcs: MavProxy) -> None:
+    mark = gcs.send("long GET_HOME_POSITION")
+    time.sleep(1.0)  # MAVProxy does not print this ACK (should_show_command_ack): read it back
+    ack = gcs.status("COMMAND_ACK", mark)
+    # PX4: handle_request_message_command(HOME_POSITION): the message, then ACCEPTED.
+    assert (int(ack["command"]), int(ack["result"])) == (410, 0)
+    home = gcs.expect(r"HOME_POSITION \{latitude : (-?\d+)", gcs.send("status HOME_POSITION"))
+    assert int(home.group(1)) == round(HOME[0] * 1e7)
+    # No mission: total UINT16_MAX, mission_state UNKNOWN (send_mission_current).
+    current = gcs.status("MISSION_CURRENT")
+    assert (int(current["total"]), int(current["mission_state"])) == (65535, 0)

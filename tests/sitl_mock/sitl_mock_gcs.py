@@ -9,7 +9,7 @@ from typing import Any
 from pymavlink.dialects.v20 import common as mavlink
 
 from planners.geo import local_to_geodetic
-from sitl_mock.core import VehicleConfig, VehicleCore
+from sitl_mock.core import Px4Params, VehicleConfig, VehicleCore
 
 M = mavlink
 
@@ -106,8 +106,11 @@ def item(seq: int, lat: float, lon: float, alt: float, command: int = 16,
 ORIGIN = (47.397742, 8.545594, 488.0)
 
 
+READY = Px4Params(preflight_s=0.0)  # preflight checks pass at boot (tests not about them)
+
+
 def new() -> Gcs:
-    return Gcs(VehicleCore(VehicleConfig(uav_id=1, origin=ORIGIN)))
+    return Gcs(VehicleCore(VehicleConfig(uav_id=1, origin=ORIGIN, px4=READY)))
 
 
 def square(n: int = 4, side: float = 100.0, alt: float = 20.0) -> list[Any]:

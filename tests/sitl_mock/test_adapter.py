@@ -18,7 +18,7 @@ from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as M
 
 from sitl_mock.adapter import Fleet
-from sitl_mock.core import VehicleConfig
+from sitl_mock.core import Px4Params, VehicleConfig
 
 pytestmark = [pytest.mark.network, pytest.mark.timeout(60)]
 ROOT = Path(__file__).resolve().parents[2]
@@ -148,7 +148,8 @@ def test_commands_over_udp_signing_garbage_and_tlog(tmp_path: Path) -> None:
     async def main() -> None:
         gcs = Gcs(key=KEY)
         try:
-            cfg = VehicleConfig(uav_id=1, signing_key=KEY)  # the Fleet sets a wall-clock timestamp
+            # The Fleet sets a wall-clock timestamp; preflight checks pass at boot.
+            cfg = VehicleConfig(uav_id=1, signing_key=KEY, px4=Px4Params(preflight_s=0.0))
             async with await Fleet.start([cfg], base_port=gcs.port - 1,
                                          tlog_dir=tmp_path) as fleet:
                 await gcs.recv(1.2)

@@ -11,7 +11,7 @@ from typing import Any
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from sitl_mock_gcs import ORIGIN, Gcs, M, ack_of, item, of, square, upload
+from sitl_mock_gcs import ORIGIN, READY, Gcs, M, ack_of, item, of, square, upload
 
 from planners.geo import geodetic_to_local, local_to_geodetic
 from planners.model import Fault, FaultType, Level
@@ -23,6 +23,7 @@ KEY = bytes(range(32))
 
 def new(**kw: Any) -> Gcs:
     key = kw.get("signing_key")
+    kw.setdefault("px4", READY)
     return Gcs(VehicleCore(VehicleConfig(uav_id=kw.pop("uav_id", 1), origin=ORIGIN, **kw)),
                key=key)
 
@@ -47,7 +48,9 @@ def test_identity_and_streams() -> None:
                                            "LOCAL_POSITION_NED", "HOME_POSITION")}
     assert 10 <= counts["BATTERY_STATUS"] <= 11 and 50 <= counts["GLOBAL_POSITION_INT"] <= 51
     assert counts["HOME_POSITION"] >= 2 and counts["LOCAL_POSITION_NED"] >= 50
-    assert of(got, "MISSION_CURRENT")[0].total == 0
+    # No mission: total UINT16_MAX, state UNKNOWN (mavlink_mission.cpp send_mission_current).
+    mc = of(got, "MISSION_CURRENT")[0]
+    assert (mc.total, mc.mission_state) == (65535, M.MISSION_STATE_UNKNOWN)
     assert of(got, "BATTERY_STATUS")[0].id == 0
 
 
@@ -121,7 +124,8 @@ def test_command_results() -> None:
     g = new()
     assert ack_of(g.command(M.MAV_CMD_NAV_TAKEOFF), 22) == M.MAV_RESULT_DENIED  # not armed
     assert ack_of(g.command(M.MAV_CMD_MISSION_START), 300) == M.MAV_RESULT_DENIED  # no mission
-    assert ack_of(g.command(176, 1, 4, 4), 176) == M.MAV_RESULT_DENIED  # no mission
+    # Disarmed, PX4 allows any mode change (UserModeIntention::change), a mission too.
+    assert ack_of(g.command(176, 1, 4, 4), 176) == M.MAV_RESULT_ACCEPTED
     assert ack_of(g.command(176, 1, 1, 0), 176) == M.MAV_RESULT_UNSUPPORTED  # PX4 manual
     assert ack_of(g.command(M.MAV_CMD_DO_REPOSITION), 192) == M.MAV_RESULT_UNSUPPORTED
     assert ack_of(g.command(M.MAV_CMD_INJECT_FAILURE, 0, 1), 420) == M.MAV_RESULT_UNSUPPORTED
@@ -131,7 +135,8 @@ def test_command_results() -> None:
     assert ack_of(g.command(176, 1, 4, 3), 176) == M.MAV_RESULT_ACCEPTED
     assert g.core.state.mode is vm.Mode.HOLD
     in_air(g)
-    assert ack_of(g.command(400, 0), 400) == M.MAV_RESULT_DENIED  # no disarm in the air
+    # No disarm in the air (Commander::disarm: "Disarming denied: not landed").
+    assert ack_of(g.command(400, 0), 400) == M.MAV_RESULT_TEMPORARILY_REJECTED
     assert ack_of(g.command(400, 0, 21196), 400) == M.MAV_RESULT_ACCEPTED  # forced
 
 
@@ -148,7 +153,7 @@ def test_request_message_interval_and_capabilities() -> None:
     assert ack_of(r, 512) == 0 and of(r, "AUTOPILOT_VERSION")[0].capabilities & 4
     r = g.command(M.MAV_CMD_REQUEST_MESSAGE, M.MAVLINK_MSG_ID_HOME_POSITION)
     assert of(r, "HOME_POSITION")[0].latitude == round(ORIGIN[0] * 1e7)
-    assert ack_of(g.command(512, 9999), 512) == M.MAV_RESULT_UNSUPPORTED
+    assert ack_of(g.command(512, 9999), 512) == M.MAV_RESULT_DENIED  # handle_request_message
     r = g.command(M.MAV_CMD_REQUEST_AUTOPILOT_CAPABILITIES, 1)
     assert ack_of(r, 520) == 0 and len(of(r, "AUTOPILOT_VERSION")) == 1
     # ATTITUDE is off by default; 10 Hz on request; -1 turns GLOBAL_POSITION_INT off.
@@ -159,7 +164,7 @@ def test_request_message_interval_and_capabilities() -> None:
     assert 19 <= len(of(got, "ATTITUDE")) <= 21 and of(got, "GLOBAL_POSITION_INT") == []
     assert ack_of(g.command(511, M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT, 0), 511) == 0
     assert 9 <= len(of(g.advance(2.0), "GLOBAL_POSITION_INT")) <= 11  # back to 5 Hz
-    assert ack_of(g.command(511, 12345, 1000), 511) == M.MAV_RESULT_UNSUPPORTED
+    assert ack_of(g.command(511, 12345, 1000), 511) == M.MAV_RESULT_FAILED  # no such stream
 
 
 # -- faults ---------------------------------------------------------------------------
@@ -244,7 +249,7 @@ def test_nf_fault_telemetry_and_descent(unit: int, charge: int, bits: int, bad: 
     assert g.core.state.landed and not g.core.state.armed
     t = telemetry_after(g, 3.0)
     assert t["HEARTBEAT"].system_status == M.MAV_STATE_EMERGENCY  # heartbeat kept
-    assert ack_of(g.command(400, 1), 400) == M.MAV_RESULT_DENIED
+    assert ack_of(g.command(400, 1), 400) == M.MAV_RESULT_TEMPORARILY_REJECTED  # checks fail
 
 
 def test_battery_running_flat_is_nf_deep_discharge() -> None:

@@ -13,7 +13,7 @@ from planners.geo import local_to_geodetic
 
 mavsdk = pytest.importorskip("mavsdk")
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk  # noqa: E402
-from mavsdk.asyncio.plugins.action import ActionAsync  # noqa: E402
+from mavsdk.asyncio.plugins.action import ActionAsync, ActionError  # noqa: E402
 from mavsdk.asyncio.plugins.failure import FailureAsync  # noqa: E402
 from mavsdk.asyncio.plugins.mission_raw import MissionRawAsync  # noqa: E402
 from mavsdk.asyncio.plugins.telemetry import TelemetryAsync  # noqa: E402
@@ -45,6 +45,21 @@ def key(i: MissionItem) -> tuple[int, ...]:
     return (i.seq, i.frame, i.command, i.x, i.y, round(i.z * 100), i.mission_type)
 
 
+async def arm_when_ready(action: Any, patience_s: float = 15.0) -> None:
+    """Arm as a PX4 script does: the first seconds after boot PX4 refuses
+    (TEMPORARILY_REJECTED, "Preflight Fail: ..."), so try again until it arms."""
+    loop = asyncio.get_running_loop()
+    deadline = loop.time() + patience_s
+    while True:
+        try:
+            await action.arm()
+            return
+        except ActionError:
+            if loop.time() > deadline:
+                raise
+            await asyncio.sleep(0.5)
+
+
 async def _session(port: int) -> tuple[list[int], tuple[float, float], tuple[float, float]]:
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(cfg) as m:
@@ -57,7 +72,7 @@ async def _session(port: int) -> tuple[list[int], tuple[float, float], tuple[flo
         await mr.upload_mission(items)
         back = await mr.download_mission()
         assert [key(i) for i in back] == [key(i) for i in items]
-        await ActionAsync(system).arm()
+        await arm_when_ready(ActionAsync(system))
         await mr.start_mission()
         seen: list[int] = []
 
