@@ -145,7 +145,7 @@ from sitl_mock.ap_mission import (
     is_nav_cmd,
     statustext,
 )
-from sitl_mock.core import CopterParams, VehicleConfig, VehicleCore, _param_name
+from sitl_mock.core import CopterParams, VehicleConfig, VehicleCore
 from sitl_mock.mission import MissionItem, MissionStore, Refusal, _c_int
 
 logger = logging.getLogger(__name__)
@@ -438,22 +438,13 @@ class CopterCore(VehicleCore):
         return M.MAVLink_param_value_message(names[index].encode(), spec.read(self),
                                              spec.ptype, len(names), index)
 
-    def _on_param(self, msg: Any) -> list[Any]:
-        names = list(AP_PARAMS)
-        kind = msg.get_type()
-        if kind == "PARAM_REQUEST_LIST":
-            return [self._param_value(i) for i in range(len(names))]
-        pid = _param_name(msg.param_id)
-        if kind == "PARAM_REQUEST_READ":
-            idx = msg.param_index if msg.param_index >= 0 else (
-                names.index(pid) if pid in names else -1)
-            return [self._param_value(idx)] if 0 <= idx < len(names) else []
-        if pid not in names:
-            return []
-        spec = AP_PARAMS[pid]
-        if spec.write is not None and math.isfinite(msg.param_value):
-            spec.write(self, float(msg.param_value))
-        return [self._param_value(names.index(pid))]
+    def _param_names(self) -> list[str]:
+        return list(AP_PARAMS)
+
+    def _set_param(self, name: str, value: float) -> None:
+        spec = AP_PARAMS[name]
+        if spec.write is not None and math.isfinite(value):
+            spec.write(self, value)
 
     # -- commands ----------------------------------------------------------------------
 

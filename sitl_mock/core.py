@@ -714,8 +714,17 @@ class VehicleCore:
             value = struct.unpack("<f", struct.pack("<i", int(value)))[0]
         return M.MAVLink_param_value_message(name.encode(), value, ptype, len(table), index)
 
+    def _param_names(self) -> list[str]:
+        return list(PARAMS)
+
+    def _set_param(self, name: str, value: float) -> None:
+        """PARAM_SET of a known name; a refused value leaves it (the echo says so)."""
+        attr = PARAMS[name][0]
+        if attr is not None and math.isfinite(value) and value > 0:
+            self.params = replace(self.params, **{attr: value})
+
     def _on_param(self, msg: Any) -> list[Any]:
-        names = list(PARAMS)
+        names = self._param_names()
         kind = msg.get_type()
         if kind == "PARAM_REQUEST_LIST":
             return [self._param_value(i) for i in range(len(names))]
@@ -723,14 +732,11 @@ class VehicleCore:
         if kind == "PARAM_REQUEST_READ":
             idx = msg.param_index if msg.param_index >= 0 else (
                 names.index(pid) if pid in names else -1)
-            return [self._param_value(idx)] if 0 <= idx < len(names) else []  # PX4: silence
+            return [self._param_value(idx)] if 0 <= idx < len(names) else []  # silence
         if pid not in names:
             return []
-        attr = PARAMS[pid][0]
-        if attr is None or not math.isfinite(msg.param_value) or msg.param_value <= 0:
-            return [self._param_value(names.index(pid))]  # refused: echo the current value
-        self.params = replace(self.params, **{attr: float(msg.param_value)})
-        return [self._param_value(names.index(pid))]
+        self._set_param(pid, float(msg.param_value))
+        return [self._param_value(names.index(pid))]  # the value now held
 
     # -- mission --------------------------------------------------------------------
 
