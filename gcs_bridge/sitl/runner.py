@@ -30,7 +30,14 @@ from typing import Any
 import yaml
 
 from gcs_bridge.agent.config import BridgeConfig, mesh_section, scenario_radio
-from gcs_bridge.events import BridgeCrashed, BridgesReady, Event, LogLine, MockReady
+from gcs_bridge.events import (
+    BridgeCrashed,
+    BridgesReady,
+    Event,
+    LogLine,
+    MockReady,
+    ZenohLinks,
+)
 from gcs_bridge.sitl import netns as ns
 from gcs_bridge.sitl.ports import free_tcp_port, free_udp_base
 from gcs_bridge.sitl.report import build_report
@@ -506,7 +513,8 @@ def _closed_loop(
                 p.kill()
                 p.join(timeout=5)
         for uid, event in inbox.get(timeout=0.0):  # what came while stopping
-            take(uid, event)
+            if not isinstance(event, ZenohLinks):  # links closing as the peers stop
+                take(uid, event)
         inbox.close()
         shown.update(state.progress(time.time()), time.time(), force=True)
         shown.end()
