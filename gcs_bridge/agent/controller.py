@@ -16,12 +16,16 @@ are derived from what the vehicle said and the phase it is in).
 
     WAIT_LINK -> UPLOAD -> START -> FLY (-> UPLOAD_NEW -> RESTART -> FLY) -> REACHED
     WAIT_LINK -> IDLE (no task); FLY or REACHED -> EXITED; UPLOAD or START -> FAILED
+    UPLOAD_NEW or RESTART -> EXITED (ArduPilot: holding with a mission it must not fly)
 
-A new mission replaces the old one only when the vehicle acknowledged all of
-it (the mission protocol's guarantee); a failed upload leaves the old
-mission flying and is reported. Allocations that arrive while a mission is
-going up or being started wait for it (one transfer per vehicle); in EXITED
-and FAILED the flight is over and they are reported and ignored.
+What is sent depends on the autopilot (`gcs_bridge.mavlink.dialect`, from the
+first HEARTBEAT). On PX4 a new mission replaces the old one only when the
+vehicle acknowledged all of it; a failed upload leaves the old mission flying
+and is reported. ArduPilot rewrites its mission in place, so it is told to
+hold first; if the new mission then fails, it is sent home. Allocations
+that arrive while a mission is going up or being started wait for it (one
+transfer per vehicle); in EXITED and FAILED the flight is over and they are
+reported and ignored.
 """
 
 from __future__ import annotations
@@ -376,9 +380,7 @@ class VehicleController:
                 else:  # nothing was touched: the old mission flies on
                     self._event(UploadFailed(at=now, initial=False,
                                              error=f"the vehicle did not hold: {res.error}"))
-                    self._go(Input.REFUSED)
-                    self.path, self._last_item = self._old
-                    self._motion = Motion()
+                    self._keep_old()
             elif self.phase in (Flight.START, Flight.RESTART):
                 restart = self.phase is Flight.RESTART
                 if res.ok:
@@ -410,7 +412,7 @@ class VehicleController:
     def _items(self, points: Sequence[Point], takeoff: bool) -> list[MissionItem]:
         """The mission to upload, in the vehicle's numbering (ArduPilot: home first)."""
         items = waypoints_to_items(points, self.scenario.origin, self.config.altitude_m)
-        home = (items[0].x, items[0].y)  # where it is now: the launch point on the ground
+        home = (items[0].x, items[0].y)  # ArduPilot keeps its own home in seq 0 whatever is sent
         if takeoff:
             items.insert(
                 0,
@@ -454,15 +456,14 @@ class VehicleController:
         initial = self.phase is Flight.UPLOAD
         if not out.ok:
             self._event(UploadFailed(at=now, initial=initial, error=str(out.error)))
-            if initial or self.dialect.atomic_upload:
+            if initial:
                 self._go(Input.REFUSED)
-                if not initial:  # the vehicle keeps its old mission (nothing half-written flies)
-                    self.path, self._last_item = self._old
-                    self._motion = Motion()
-                return
-            # The vehicle holds with a part of the new mission in place of the
-            # old one: neither may fly.
-            self._abandon(now)
+            elif self.dialect.atomic_upload:
+                self._keep_old()  # the vehicle keeps its old mission: nothing half-written flies
+            else:
+                # The vehicle holds with a part of the new mission in place of the
+                # old one: neither may fly.
+                self._abandon(now)
             return
         self._event(
             MissionAcked(
@@ -477,6 +478,12 @@ class VehicleController:
         )
         self._go(Input.ACCEPTED)
         self.session.commands.submit(self.dialect.start(initial), now)
+
+    def _keep_old(self) -> None:
+        """A new mission did not go up and the old one flies on."""
+        self._go(Input.REFUSED)
+        self.path, self._last_item = self._old
+        self._motion = Motion()
 
     def _abandon(self, now: float) -> None:
         """A vehicle that rewrites its mission in place holds and will not fly
