@@ -101,7 +101,7 @@ def mock_main(
     if place.netns:
         ns.enter(place.netns)
     from sitl_mock.adapter import Fleet, signing_timestamp_now
-    from sitl_mock.core import scenario_vehicles
+    from sitl_mock.core import Px4Params, scenario_vehicles
 
     sc = load_scenario(scenario_path)
     configs = scenario_vehicles(
@@ -109,6 +109,11 @@ def mock_main(
         signing_key=signing_key,
         signing_timestamp=signing_timestamp_now(),
         autopilot=autopilots(sc),
+        # PX4's COM_DISARM_PRFLT (10 s) is a ground station's time to start the
+        # mission once armed; the bridges' command timeouts are wall-clock, so
+        # at a speed-up of N they get 10 s of wall time (10 N simulated), not
+        # 10 / N s, which one lost COMMAND_ACK at 20 % loss outlasts.
+        px4=Px4Params(disarm_preflight_s=10.0 * speedup),
     )
 
     async def serve() -> None:
