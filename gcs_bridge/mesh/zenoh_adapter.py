@@ -184,15 +184,14 @@ class ZenohSettings:
         self._insert(cfg, {k: v for k, v in defaults.items() if _unchanged(cfg, k)})
         self._insert(cfg, given)
         mode = json.loads(cfg.get_json("mode") or '"peer"')
+        connect = self.endpoints(cfg)[1]
         if self.listen:
             self._insert(cfg, {"listen/endpoints": list(self.listen)})
-        elif _unchanged(cfg, "listen/endpoints"):
-            connect = _endpoints(json.loads(cfg.get_json("connect/endpoints")), mode)
-            if all(is_loopback(e) for e in connect):
-                self._insert(cfg, {"listen/endpoints": ["tcp/127.0.0.1:0"]})
+        elif _unchanged(cfg, "listen/endpoints") and all(map(is_loopback, connect)):
+            self._insert(cfg, {"listen/endpoints": ["tcp/127.0.0.1:0"]})
         if mode not in ("peer", "client"):
             raise ZenohConfigError(f"{self._where('mode')}: must be peer or client, got {mode!r}")
-        if mode == "client" and not self.endpoints(cfg)[1] and not json.loads(
+        if mode == "client" and not connect and not json.loads(
             cfg.get_json("scouting/multicast/enabled")
         ):
             raise ZenohConfigError(
