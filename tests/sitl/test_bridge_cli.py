@@ -1,98 +1,103 @@
-"""`uav-replan bridge` as a user runs it: against `uav-replan mock`, on loopback."""
+"""`uav-replan bridge` as a user runs it: against `uav-replan mock`, on loopback.
+
+Every child's stdout and stderr are read from the start (tests/support/procs.py),
+each is stopped with SIGTERM and killed if it has not exited 30 s later, and
+the test fails if a process or a socket is left behind (`no_leftovers`). The
+bridge's MAVLink port is one it binds itself: a port that was taken in
+between is retried on another; the vehicles no bridge flies send to a UDP
+port this test holds bound.
+"""
 
 from __future__ import annotations
 
 import json
-import signal
-import subprocess
-import sys
-import time
-from pathlib import Path
+from typing import Any
 
 import pytest
 
-from gcs_bridge.sitl.ports import free_udp_base
 from planners.scenario import config_path
+from tests.support.procs import Proc, bound_or_retry, stop_all, udp_sink
 
-ROOT = Path(__file__).parents[2]
-pytestmark = [pytest.mark.network, pytest.mark.timeout(120)]
+pytestmark = [
+    pytest.mark.network, pytest.mark.timeout(120), pytest.mark.usefixtures("no_leftovers"),
+]
+SCENARIO = str(config_path("paper_4_2_2.yaml"))
+KEY = "00" * 32
 
 
-def cli(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen([sys.executable, "-m", "gcs_bridge.cli", *args], cwd=ROOT,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+def mock_args(port: int, sink: int) -> list[str]:
+    """`uav-replan mock` for the scenario, vehicle 1 sending to `port`, the others to `sink`."""
+    gcs = [a for i in range(2, 8) for a in ("--gcs", f"{i}=127.0.0.1:{sink}")]
+    return ["mock", SCENARIO, "--json", "--speedup", "5", "--gcs", f"1=127.0.0.1:{port}", *gcs]
 
 
-def stop(*procs: subprocess.Popen[str] | None) -> list[int]:
-    """SIGTERM to each process still running; their exit codes (0: a clean stop)."""
-    for p in procs:
-        if p is not None and p.poll() is None:
-            p.send_signal(signal.SIGTERM)
-    return [p.wait(timeout=30) for p in procs if p is not None]
+def events_until_started(bridge: Proc, timeout_s: float = 60.0) -> list[dict[str, Any]]:
+    lines = bridge.lines_until(lambda s: json.loads(s)["event"] == "started", timeout_s)
+    return [json.loads(s) for s in lines]
 
 
 def test_bridge_flies_the_initial_mission_of_a_mock_vehicle() -> None:
-    scenario = str(config_path("paper_4_2_2.yaml"))
-    base = free_udp_base(range(1, 8))
-    mock = cli("mock", scenario, "--json", "--base-port", str(base), "--speedup", "5")
-    bridge = None
-    try:
-        assert mock.stdout is not None
-        vehicles = json.loads(mock.stdout.readline())["vehicles"]
-        conn = next(v["connect"] for v in vehicles if v["id"] == 1)
-        bridge = cli("bridge", "--scenario", scenario, "--agent", f"1={conn}",
-                     "--swarm-key", "00" * 32)
-        assert bridge.stdout is not None
-        seen: list[str] = []
-        ready: dict[str, object] = {}
-        deadline = time.monotonic() + 60
-        while "started" not in seen and time.monotonic() < deadline:
-            line = bridge.stdout.readline()
-            if not line:
-                break
-            event = json.loads(line)
-            seen.append(event["event"])
-            ready = ready or event
-        assert seen[:4] == ["ready", "link_up", "mission_acked", "started"], seen
-        # what a launcher needs: the agents, their MAVLink links, the Zenoh session
-        assert ready["agents"] == [1] and ready["mavlink"] == [conn]
-        assert len(str(ready["zid"])) >= 16 and ready["zenoh_listen"] == ["tcp/127.0.0.1:0"]
-    finally:
-        codes = stop(bridge, mock)
-    assert codes == [0, 0]
+    procs: list[Proc] = []
+    with udp_sink() as sink:
+        try:
+
+            def start(port: int) -> Proc:
+                stop_all(procs)  # an earlier try's mock, whose bridge found the port taken
+                # the mock only sends to the port; the bridge binds it
+                mock = Proc.cli(*mock_args(port, sink))
+                procs.append(mock)
+                line = mock.line(60)
+                assert line is not None, mock.stderr
+                vehicles = json.loads(line)["vehicles"]
+                conn = next(v["connect"] for v in vehicles if v["id"] == 1)
+                assert conn == f"udpin:127.0.0.1:{port}"
+                return Proc.cli("bridge", "--scenario", SCENARIO, "--agent", f"1={conn}",
+                                "--swarm-key", KEY)
+
+            bridge, port, first = bound_or_retry(start, procs)
+            ready = json.loads(first)
+            seen = [ready["event"]] + [e["event"] for e in events_until_started(bridge)]
+            assert seen[:4] == ["ready", "link_up", "mission_acked", "started"], seen
+            # what a launcher needs: the agents, their MAVLink links, the Zenoh session
+            assert ready["agents"] == [1] and ready["mavlink"] == [f"udpin:127.0.0.1:{port}"]
+            assert len(str(ready["zid"])) >= 16 and ready["zenoh_listen"] == ["tcp/127.0.0.1:0"]
+        finally:
+            codes = stop_all(procs[::-1])  # the bridge, then its mock (then earlier tries)
+    assert codes[:2] == [0, 0], [p.stderr[-2000:] for p in procs[-2:]]
 
 
 def test_bridge_refuses_an_unknown_uav() -> None:
-    p = cli("bridge", "--scenario", str(config_path("paper_4_2_2.yaml")), "--agent",
-            "42=udpin:127.0.0.1:1", "--swarm-key", "00" * 32)
-    _, err = p.communicate(timeout=60)
-    assert p.returncode == 2
-    assert "UAV 42 is not in" in err and "Traceback" not in err
+    p = Proc.cli("bridge", "--scenario", SCENARIO, "--agent", "42=udpin:127.0.0.1:1",
+                 "--swarm-key", KEY)
+    try:
+        assert p.line(60) is None  # nothing on stdout: it ends before anything starts
+    finally:
+        code = p.stop()
+    assert code == 2
+    assert "UAV 42 is not in" in p.stderr and "Traceback" not in p.stderr
 
 
 def test_bridge_started_long_before_its_vehicle_waits_for_it() -> None:
     """A link that was never up is not a fault: a bridge up for longer than the
     3 s heartbeat watchdog before its vehicle boots flies it all the same."""
-    scenario = str(config_path("paper_4_2_2.yaml"))
-    base = free_udp_base(range(1, 8))
-    bridge = cli("bridge", "--scenario", scenario, "--agent", f"1=udpin:127.0.0.1:{base + 1}",
-                 "--swarm-key", "00" * 32)
-    mock = None
+    procs: list[Proc] = []
     try:
-        assert bridge.stdout is not None
-        assert json.loads(bridge.stdout.readline())["event"] == "ready"
-        time.sleep(4.0)  # the vehicle boots after the watchdog's 3 s
-        mock = cli("mock", scenario, "--json", "--base-port", str(base), "--speedup", "5")
-        seen: list[dict[str, object]] = []
-        deadline = time.monotonic() + 60
-        while not any(e["event"] == "started" for e in seen) and time.monotonic() < deadline:
-            line = bridge.stdout.readline()
-            if not line:
-                break
-            seen.append(json.loads(line))
+        bridge, port, first = bound_or_retry(
+            lambda port: Proc.cli("bridge", "--scenario", SCENARIO, "--agent",
+                                  f"1=udpin:127.0.0.1:{port}", "--swarm-key", KEY),
+            procs,
+        )
+        assert json.loads(first)["event"] == "ready"
+        # The bridge says so once its vehicle has been silent for 10 s, well past
+        # the watchdog's 3 s, on its own running event loop: only then boot it.
+        bridge.wait_stderr("no telemetry from the vehicle", 40)
+        with udp_sink() as sink:
+            mock = Proc.cli(*mock_args(port, sink))
+            procs.append(mock)
+            seen = events_until_started(bridge)
         names = [e["event"] for e in seen if e["event"] != "zenoh_links"]
         assert names[:3] == ["link_up", "mission_acked", "started"], names
         assert not any(e["event"] == "assessment" and e["fault"] for e in seen), seen
     finally:
-        codes = stop(bridge, mock)
-    assert codes == [0, 0]
+        codes = stop_all(procs[::-1])
+    assert codes == [0, 0], [p.stderr[-2000:] for p in procs]
