@@ -1,4 +1,4 @@
-"""asyncio UDP adapter: many mock vehicles in one process, one UDP endpoint each.
+"""asyncio UDP adapter: many mock vehicles in one process, one or two UDP links each.
 
 Port layout (PX4 SITL convention): the vehicle with UAV id I has MAVLink system
 id I and sends its telemetry to the ground station at UDP
@@ -15,9 +15,16 @@ wildcard such as 0.0.0.0 to be reachable from other machines), on port
 Telemetry goes to `gcs_host` (default: `host`, or its loopback when `host` is
 a wildcard, since a wildcard is no destination); `gcs` overrides address and
 port per vehicle, so vehicles can report to ground stations or bridges on
-different machines. Like PX4, the vehicle answers whichever address last sent
-it a valid message, so a GCS may also connect out to the vehicle's own port
-(`EndpointInfo.connect_out`).
+different machines. Like PX4, each link keeps its first partner: it sends to
+that preset address until a datagram arrives, then to the sender of the first
+datagram for good (`_Link`), so a GCS may also connect out to the vehicle's
+own port (`EndpointInfo.connect_out`) if it talks first.
+
+PX4 SITL gives each vehicle a second link, the GCS link, from UDP 18570 + i to
+14550 where QGroundControl listens (ROMFS/px4fmu_common/init.d-posix/
+px4-rc.mavlink; the remote port is `DEFAULT_REMOTE_PORT_UDP` of
+mavlink_main.h). `gcs_link_port` adds it (from a free port here): QGroundControl
+then shows every vehicle with no set-up.
 
 Time: a `SimClock` maps the event loop's monotonic time to simulated seconds
 with a speed-up factor; each vehicle core is driven on simulated time and its
@@ -47,6 +54,8 @@ from sitl_mock.core import VehicleConfig, VehicleCore
 logger = logging.getLogger(__name__)
 
 DEFAULT_BASE_PORT = 14540
+GCS_LINK_PORT = 14550  # PX4 SITL's GCS link sends there, where QGroundControl listens
+PARTNER_DELAY_S = 3.0  # a preset partner off this host is replaced only after this
 # A socket bound to a wildcard is reachable on every local address; sending to the
 # wildcard is not portable, so the default destination is the loopback of its family.
 WILDCARD_LOOPBACK = {"": "127.0.0.1", "0.0.0.0": "127.0.0.1", "::": "::1"}
@@ -85,6 +94,10 @@ class EndpointInfo:
     gcs_port: int
     bind_host: str  # the vehicle's socket is bound to bind_host:local_port (may be 0.0.0.0)
     local_port: int
+    # The GCS link (PX4 SITL's second link, to QGroundControl's 14550): it sends to
+    # gcs_host:gcs_link_port from bind_host:gcs_link_local_port. None: no such link.
+    gcs_link_port: int | None = None
+    gcs_link_local_port: int | None = None
 
     @property
     def connect(self) -> str:
@@ -151,56 +164,116 @@ def gcs_targets(
     return out
 
 
-class VehicleEndpoint(asyncio.DatagramProtocol):
-    """One vehicle's socket: hands datagrams to the core, sends what it returns."""
+Addr = tuple[str, int]
 
-    def __init__(
-        self, core: VehicleCore, clock: SimClock, remote: tuple[str, int],
-        tlog: IO[bytes] | None, epoch_us: int,
-    ) -> None:
-        self.core = core
-        self.clock = clock
-        self.remote = remote
-        self.tlog = tlog
-        self.epoch_us = epoch_us
+
+class _Link(asyncio.DatagramProtocol):
+    """One UDP link of a vehicle: PX4's `mavlink start -u PORT` instance.
+
+    The partner follows `MavlinkReceiver::run` (src/modules/mavlink/
+    mavlink_receiver.cpp) with `Mavlink::init_udp` (mavlink_main.cpp): the link
+    sends to a preset address until the first datagram arrives, then to that
+    datagram's source for good ("partner IP"); nothing ever changes it again. The
+    preset is taken over at once when it is the loopback address (PX4's default);
+    a preset elsewhere (PX4's `-t`) only after 3 s from boot, and datagrams before
+    that are dropped unread. After that, messages from any source are read; the
+    replies and the telemetry still go to the partner.
+    """
+
+    def __init__(self, vehicle: VehicleEndpoint, preset: Addr) -> None:
+        self.vehicle = vehicle
+        self.remote = preset
+        self.partner_fixed = False
+        # PX4 compares with 127.0.0.1 exactly: 127.0.0.2 counts as elsewhere.
+        self._take_over_at = 0.0 if preset[0] in ("127.0.0.1", "::1") else PARTNER_DELAY_S
         self.transport: asyncio.DatagramTransport | None = None
-        self._timer: asyncio.TimerHandle | None = None
         self.send_errors = 0
 
     def connection_made(self, transport: asyncio.BaseTransport) -> None:
         # The selector transport is not a DatagramTransport subclass, but has its API.
         self.transport = cast(asyncio.DatagramTransport, transport)
-        self._on_timer()
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
-        now = self.clock.now()
-        before = self.core.stats
-        frames = self.core.receive(data, now)
-        after = self.core.stats
-        if after.received > before.received:
-            # Answer whoever talks to us, as PX4 does; but only a peer that sent a valid
-            # (and, under signing, signed) message: garbage must not steal the link.
-            self.remote = addr
-        if after.garbage == before.garbage:
-            self._log(data, now)  # garbage stays out of the log: readers stop at it
-        self._send(frames, now)
-        self._arm()
+        if not self.partner_fixed:
+            if self.vehicle.clock.now() < self._take_over_at:
+                return  # PX4: "only start accepting messages once we're sure who we talk to"
+            self.remote = (addr[0], addr[1])
+            self.partner_fixed = True
+            logger.info("uav %d: partner %s:%d", self.vehicle.core.sysid, addr[0], addr[1])
+        self.vehicle.datagram_received(self, data)
 
     def error_received(self, exc: Exception) -> None:
         # ICMP port unreachable while no ground station listens: expected, harmless.
         self.send_errors += 1
 
-    def connection_lost(self, exc: Exception | None) -> None:
-        if self._timer is not None:
-            self._timer.cancel()
-            self._timer = None
+    def sendto(self, frame: bytes) -> None:
+        if self.transport is not None and not self.transport.is_closing():
+            self.transport.sendto(frame, self.remote)
+
+    def close(self) -> None:
+        if self.transport is not None:
+            self.transport.close()
+
+
+class VehicleEndpoint:
+    """One vehicle: its core, its links (the API link first), its timer and tlog.
+
+    With one link every frame goes to it. With more (PX4 SITL's GCS link beside
+    the API link), a reply goes back on the link its request came in on; a frame
+    the timer sends to a target system (a mission transfer's resend or timeout)
+    goes on the link of the last reply to that system, which is the link of the
+    conversation in progress; and the rest (the telemetry streams, no target) go
+    on every link. PX4 keeps a mission manager per link instead; the difference
+    shows only when ground stations with the same system id talk on both links at
+    once (QGroundControl and the bridge are both 255).
+    """
+
+    def __init__(self, core: VehicleCore, clock: SimClock, tlog: IO[bytes] | None,
+                 epoch_us: int) -> None:
+        self.core = core
+        self.clock = clock
+        self.tlog = tlog
+        self.epoch_us = epoch_us
+        self.links: list[_Link] = []
+        self._talks_on: dict[int, _Link] = {}  # target system -> link of the last reply
+        self._timer: asyncio.TimerHandle | None = None
+
+    def add_link(self, preset: Addr) -> _Link:
+        link = _Link(self, preset)
+        self.links.append(link)
+        return link
+
+    @property
+    def remote(self) -> Addr:
+        """Where the API link sends."""
+        return self.links[0].remote
+
+    @property
+    def send_errors(self) -> int:
+        return sum(link.send_errors for link in self.links)
+
+    def start(self) -> None:
+        self._on_timer()
+
+    def datagram_received(self, link: _Link, data: bytes) -> None:
+        now = self.clock.now()
+        before = self.core.stats
+        frames = self.core.receive(data, now)
+        if self.core.stats.garbage == before.garbage:
+            self._log(data, now)  # garbage stays out of the log: readers stop at it
+        for f, target in zip(frames, self.core.last_targets, strict=True):
+            if target:
+                self._talks_on[target] = link
+            link.sendto(f)
+            self._log(f, now)
+        self._arm()
 
     def close(self) -> None:
         if self._timer is not None:
             self._timer.cancel()
             self._timer = None
-        if self.transport is not None:
-            self.transport.close()
+        for link in self.links:
+            link.close()
         if self.tlog is not None:
             self.tlog.close()
             self.tlog = None
@@ -209,15 +282,27 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
         self._timer = None
         now = self.clock.now()
         try:
-            self._send(self.core.handle_timer(now), now)
+            frames = self.core.handle_timer(now)
         except Exception:
             # A core bug must not freeze this vehicle (or, unhandled, the loop): log it
             # and carry on with the next timer.
             logger.exception("uav %d: timer failed", self.core.sysid)
+            frames = []
+        single = len(self.links) == 1
+        for f, target in zip(frames, self.core.last_targets, strict=True):
+            to = self.links[0] if single else self._talks_on.get(target) if target else None
+            if to is None:
+                for link in self.links:
+                    link.sendto(f)
+            else:
+                to.sendto(f)
+            self._log(f, now)
         self._arm()
 
     def _arm(self) -> None:
-        if self.transport is None or self.transport.is_closing():
+        if not self.links or self.links[0].transport is None:
+            return
+        if self.links[0].transport.is_closing():
             return
         if self._timer is not None:
             self._timer.cancel()
@@ -226,13 +311,6 @@ class VehicleEndpoint(asyncio.DatagramProtocol):
         if math.isfinite(nxt):  # nothing scheduled: the next datagram re-arms
             loop = asyncio.get_running_loop()
             self._timer = loop.call_at(max(self.clock.wall_at(nxt), loop.time()), self._on_timer)
-
-    def _send(self, frames: Sequence[bytes], now: float) -> None:
-        if self.transport is None or self.transport.is_closing():
-            return
-        for f in frames:
-            self.transport.sendto(f, self.remote)
-            self._log(f, now)
 
     def _log(self, data: bytes, now: float) -> None:
         if self.tlog is not None:
@@ -260,11 +338,15 @@ class Fleet:
         gcs: Mapping[int, tuple[str, int | None]] | None = None,
         speedup: float = 1.0,
         tlog_dir: Path | None = None,
+        gcs_link_port: int | None = None,
     ) -> Fleet:
         """Bind one socket per vehicle on `host`; vehicle I sends to `gcs[I]` (address,
         port or None = base_port + I), else to `gcs_host:(base_port + I)` (see the module
-        docstring for the defaults). ValueError for duplicate ids, ids in `gcs` that are
-        not in `configs`, and destinations no datagram can reach."""
+        docstring for the defaults). With `gcs_link_port`, each vehicle also has PX4
+        SITL's GCS link: a second socket on `host` (a free port) sending to the same
+        address at that port (PX4: 14550, QGroundControl's default). ValueError for
+        duplicate ids, ids in `gcs` that are not in `configs`, and destinations no
+        datagram can reach."""
         loop = asyncio.get_running_loop()
         clock = SimClock(speedup, loop.time)
         epoch_us = int(time.time() * 1e6)
@@ -274,8 +356,16 @@ class Fleet:
         if len(set(ids)) != len(ids):
             raise ValueError(f"duplicate UAV ids {sorted(ids)}: each needs its own system id")
         targets = gcs_targets(ids, base_port=base_port, host=host, gcs_host=gcs_host, gcs=gcs)
+        if gcs_link_port is not None and not 1 <= gcs_link_port <= 65535:
+            raise ValueError(f"GCS link port {gcs_link_port} is not in 1-65535")
         if tlog_dir is not None:
             tlog_dir.mkdir(parents=True, exist_ok=True)
+
+        async def bind(link: _Link, port: int) -> int:
+            transport, _ = await loop.create_datagram_endpoint(
+                lambda: link, local_addr=(host, port))
+            return int(transport.get_extra_info("sockname")[1])
+
         try:
             for cfg in configs:
                 if cfg.signing_key is not None and cfg.signing_timestamp == 0:
@@ -287,18 +377,16 @@ class Fleet:
                 if tlog_dir is not None:
                     tlog = (tlog_dir / f"vehicle_{cfg.uav_id}.tlog").open("wb")
                 remote = targets[cfg.uav_id]
+                ep = VehicleEndpoint(core, clock, tlog, epoch_us)
+                endpoints.append(ep)  # closed (with its tlog) if anything below fails
                 local = 0 if local_base_port is None else local_base_port + cfg.uav_id
-                ep = VehicleEndpoint(core, clock, remote, tlog, epoch_us)
-                try:
-                    transport, _ = await loop.create_datagram_endpoint(
-                        lambda ep=ep: ep, local_addr=(host, local))  # type: ignore[misc]
-                except BaseException:
-                    if tlog is not None:
-                        tlog.close()
-                    raise
-                endpoints.append(ep)
-                port = transport.get_extra_info("sockname")[1]
-                infos.append(EndpointInfo(cfg.uav_id, cfg.uav_id, remote[0], remote[1], host, port))
+                port = await bind(ep.add_link(remote), local)
+                gcs_local = None
+                if gcs_link_port is not None:
+                    gcs_local = await bind(ep.add_link((remote[0], gcs_link_port)), 0)
+                infos.append(EndpointInfo(cfg.uav_id, cfg.uav_id, remote[0], remote[1], host,
+                                          port, gcs_link_port, gcs_local))
+                ep.start()
         except BaseException:
             for ep in endpoints:
                 ep.close()

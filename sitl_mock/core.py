@@ -382,15 +382,20 @@ class VehicleCore:
         self._sent = 0
         self._garbage = 0
         self._rejected = 0
+        # The target system of each frame last returned (0: none): a vehicle on several
+        # links routes by it (sitl_mock.adapter).
+        self.last_targets: list[int] = []
 
     # -- public inputs --------------------------------------------------------------
 
     def receive(self, data: bytes, now: float) -> list[bytes]:
         if self.silent or self._dead:
+            self.last_targets = []
             return []
         out: list[Any] = []
         self._advance(now, out)
         if self.silent or self._dead:  # a scheduled fault just struck
+            self.last_targets = []
             return []
         try:
             msgs = self.mav.parse_buffer(data) or []
@@ -488,6 +493,7 @@ class VehicleCore:
         self.mav.have_prefix_error = False
 
     def _encode(self, msgs: Iterable[Any], now: float, check_quiet: bool = True) -> list[bytes]:
+        self.last_targets = []
         if check_quiet and (self.silent or self._dead):
             return []
         if self.config.signing_key is not None:
@@ -502,6 +508,7 @@ class VehicleCore:
                 self.silent = True
                 break
             frames.append(bytes(m.pack(self.mav)))
+            self.last_targets.append(getattr(m, "target_system", 0))
             self.mav.seq = (self.mav.seq + 1) % 256
         self._sent += len(frames)
         return frames

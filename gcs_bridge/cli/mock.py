@@ -14,9 +14,18 @@ elsewhere (PORT default base_port + I), e.g. to the bridge for UAV I on its
 own machine. Per vehicle it prints `connect`, the pymavlink (MAVProxy
 `--master`) string for a GCS listening where the vehicle sends (MAVSDK writes
 `udpin://host:port`), and `connect_out`, for a GCS that connects out to the
-vehicle's own port instead (the vehicle answers whoever last talked to it);
+vehicle's own port instead (if it talks first: each link keeps its first
+partner, as PX4's);
 with a 0.0.0.0 bind and a remote GCS, `connect_out` keeps 0.0.0.0: use the
 address at which the GCS reaches this machine.
+
+Each vehicle also has PX4 SITL's GCS link (ROMFS/px4fmu_common/init.d-posix/
+px4-rc.mavlink): a second socket that sends to UDP 14550 of the vehicle's GCS
+host, where QGroundControl listens by default, so QGroundControl (or
+`mavproxy.py --master udpin:0.0.0.0:14550`) shows the whole fleet with no
+set-up. `--gcs-link-port` moves it, `--no-gcs-link` turns it off. Each link
+keeps its first partner, as PX4's: the first address that sends to it gets
+what it sends from then on.
 
 PX4 vehicles refuse to arm for `--preflight-s` simulated seconds after boot
 (default 3: TEMPORARILY_REJECTED with "Preflight Fail: ekf2 missing data", as
@@ -32,7 +41,8 @@ sim_vehicle.py's MAVProxy forwards it to UDP 127.0.0.1:14550 + 10 N and
 14551 + 10 N (older versions: 14550 and 14551 for every instance).
 
 With `--json` one line is printed: {"vehicles": [{"id", "sysid", "connect",
-"connect_out", "bind": {"host", "port"}, "gcs": {"host", "port"}}]}.
+"connect_out", "bind": {"host", "port"}, "gcs": {"host", "port"}, "gcs_link":
+{"host", "port", "bind_port"} or null}]}.
 SIGTERM stops it cleanly (exit 0, a service asked to stop); SIGINT too, with
 exit 130 (interrupted), as every long-running command.
 """
@@ -61,6 +71,7 @@ from gcs_bridge.mavlink.codec import parse_signing_key
 from planners.scenario import ScenarioError, load_scenario
 from sitl_mock.adapter import (
     DEFAULT_BASE_PORT,
+    GCS_LINK_PORT,
     WILDCARD_LOOPBACK,
     Fleet,
     signing_timestamp_now,
@@ -104,6 +115,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--gcs", type=gcs_target, action="append", default=[], metavar="ID=HOST[:PORT]",
         help="send vehicle ID to HOST:PORT instead (PORT default base+ID); repeatable",
+    )
+    link = parser.add_mutually_exclusive_group()
+    link.add_argument(
+        "--gcs-link-port", type=port, default=GCS_LINK_PORT, metavar="PORT",
+        help="each vehicle's second link (PX4 SITL's GCS link) sends to this UDP port of its "
+        "GCS host, from a socket of its own (default %(default)s, where QGroundControl "
+        "listens)",
+    )
+    link.add_argument(
+        "--no-gcs-link", dest="gcs_link_port", action="store_const", const=None,
+        help="one link per vehicle only",
     )
     parser.add_argument(
         "--speedup", type=positive, default=1.0,
@@ -234,7 +256,7 @@ async def serve(
             fleet = await Fleet.start(
                 configs, base_port=args.base_port, local_base_port=args.local_base_port,
                 host=args.host, gcs_host=args.gcs_host, gcs=gcs, speedup=args.speedup,
-                tlog_dir=args.tlog_dir,
+                tlog_dir=args.tlog_dir, gcs_link_port=args.gcs_link_port,
             )
         except ValueError as exc:  # a destination no datagram reaches (e.g. base+ID > 65535)
             return fail(args, exc)
@@ -244,7 +266,10 @@ async def serve(
                     {"id": i.uav_id, "sysid": i.sysid, "connect": i.connect,
                      "connect_out": i.connect_out,
                      "bind": {"host": i.bind_host, "port": i.local_port},
-                     "gcs": {"host": i.gcs_host, "port": i.gcs_port}}
+                     "gcs": {"host": i.gcs_host, "port": i.gcs_port},
+                     "gcs_link": None if i.gcs_link_port is None else {
+                         "host": i.gcs_host, "port": i.gcs_link_port,
+                         "bind_port": i.gcs_link_local_port}}
                     for i in fleet.infos
                 ]
                 print(json.dumps({"vehicles": vehicles}), flush=True)
@@ -254,6 +279,13 @@ async def serve(
                           f"{i.local_port}, sends to {i.gcs_host}:{i.gcs_port}; connect "
                           f"{i.connect} (GCS listens), connect_out {i.connect_out} "
                           "(GCS connects out)", flush=True)
+                links = sorted({(i.gcs_host, i.gcs_link_port) for i in fleet.infos
+                                if i.gcs_link_port is not None})
+                if links:
+                    where = ", ".join(f"{h}:{p}" for h, p in links)
+                    print(f"GCS link: every vehicle also sends to {where} (QGroundControl's "
+                          f"default port; udpin:{links[0][0]}:{links[0][1]} shows them all)",
+                          flush=True)
                 wild = [i.uav_id for i in fleet.infos if i.bind_host in WILDCARD_LOOPBACK
                         and i.connect_out == f"udpout:{i.bind_host}:{i.local_port}"]
                 if wild:

@@ -17,6 +17,7 @@ from gcs_bridge.cli.common import (
     fail,
     non_negative,
     number,
+    port,
     positive,
     probability,
 )
@@ -27,6 +28,7 @@ from gcs_bridge.sitl.runner import DEFAULT_SCENARIO, closed_loop
 from planners.checks import geometry_issues
 from planners.paths import METHODS
 from planners.scenario import ScenarioError, config_path, load_scenario
+from sitl_mock.adapter import GCS_LINK_PORT
 
 log = logging.getLogger(__name__)
 
@@ -114,6 +116,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--vehicles-first", action="store_true",
         help="start the vehicles before the bridges (default: bridges first)",
     )
+    parser.add_argument(
+        "--gcs-link", nargs="?", type=port, const=GCS_LINK_PORT, default=None,
+        dest="gcs_link_port", metavar="PORT",
+        help="give every vehicle PX4 SITL's GCS link too, to UDP PORT of 127.0.0.1 (default "
+        f"{GCS_LINK_PORT}, where QGroundControl listens), so a ground station watches the "
+        "run (default: no second link; it doubles the vehicles' telemetry)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -170,6 +179,7 @@ def run(args: argparse.Namespace) -> int:
             netns_loss=args.netns_loss,
             vehicles_first=args.vehicles_first,
             all_autopilots=args.autopilot is not None,
+            gcs_link_port=args.gcs_link_port,
         )
     except RuntimeError as exc:
         return fail(args, exc, EXIT_FAILED)

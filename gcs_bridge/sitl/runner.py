@@ -93,6 +93,7 @@ def mock_main(
     signing_key: bytes | None = None,
     log_level: int = logging.WARNING,
     place: Placement | None = None,
+    gcs_link_port: int | None = None,
 ) -> None:
     """Child process: every vehicle of the scenario, until `stop_evt`."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent decides when to stop
@@ -126,6 +127,7 @@ def mock_main(
             gcs={u: (a, None) for u, a in place.gcs.items()},
             speedup=speedup,
             tlog_dir=Path(tlog_dir) if tlog_dir else None,
+            gcs_link_port=gcs_link_port,
         )
         try:
             offset = time.time() - loop.time()
@@ -317,6 +319,7 @@ def closed_loop(
     netns_loss: float = 0.0,
     vehicles_first: bool = False,
     all_autopilots: bool = False,
+    gcs_link_port: int | None = None,
 ) -> dict[str, Any]:
     """Run the closed loop once; returns the report (also written to `out`).
 
@@ -340,6 +343,8 @@ def closed_loop(
     starts the vehicles before the bridges (the default is the other way
     round; both must work). The vehicles' autopilots follow `autopilots()`;
     `all_autopilots` makes `sitl.autopilot` apply to every UAV.
+    `gcs_link_port` gives every vehicle PX4 SITL's second link, to that UDP
+    port of its GCS host (14550: QGroundControl watches the run).
     """
     out.mkdir(parents=True, exist_ok=True)
     eff = _effective_scenario(path, sitl, seed, out, all_autopilots=all_autopilots)
@@ -358,7 +363,7 @@ def closed_loop(
             sc, eff, groups, sitl, out=out, tlog=tlog, estimator=estimator, progress=progress,
             signing_key=signing_key, mavlink_loss=mavlink_loss,
             mavlink_jitter_s=mavlink_jitter_s, disrupt=disrupt, topo=topo,
-            vehicles_first=vehicles_first,
+            vehicles_first=vehicles_first, gcs_link_port=gcs_link_port,
         )
     finally:
         if topo is not None:
@@ -381,6 +386,7 @@ def _closed_loop(
     disrupt: Mapping[int, tuple[str, str]] | None,
     topo: ns.Topology | None,
     vehicles_first: bool,
+    gcs_link_port: int | None,
 ) -> dict[str, Any]:
     ids = [u.id for u in sc.uavs]
     lossy = mavlink_loss > 0 or mavlink_jitter_s > 0
@@ -406,7 +412,7 @@ def _closed_loop(
         target=mock_main,
         name="mock",
         args=(str(eff), base, sitl.speedup, tlogs, inbox.queue_for("mock"), stop_evt,
-              signing_key, level, place),
+              signing_key, level, place, gcs_link_port),
     )
     bridges = []
     owner: dict[int, Any] = {}  # UAV -> its bridge process

@@ -58,6 +58,16 @@ class Listener:
                        if m.get_type() != "BAD_DATA")
         return out
 
+    def pending(self) -> list[Any]:
+        """The messages already queued on the socket, without waiting."""
+        out: list[Any] = []
+        while True:
+            try:
+                data, _ = self.sock.recvfrom(65536)
+            except BlockingIOError:
+                return out
+            out.extend(m for m in self.mav.parse_buffer(data) or [] if m.get_type() != "BAD_DATA")
+
     def send_heartbeat(self, to: tuple[str, int]) -> None:
         self.sock.sendto(M.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3).pack(self.mav), to)
 
@@ -196,6 +206,133 @@ def test_bound_on_one_address_sending_to_another_and_answering_who_talks() -> No
     asyncio.run(main())
 
 
+def command_long(sender: Listener, command: int, *params: float) -> bytes:
+    p = [*params, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0][:7]
+    return bytes(M.MAVLink_command_long_message(1, 1, command, 0, *p).pack(sender.mav))
+
+
+async def recv_until(listener: Listener, wanted: Any, seconds: float) -> list[Any]:
+    """Messages until one satisfies `wanted` (polled, up to `seconds`)."""
+    got: list[Any] = []
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        got.extend(m for m, _ in await listener.recv(0.05))
+        if any(wanted(m) for m in got):
+            break
+    return got
+
+
+def is_ack(m: Any) -> bool:
+    return bool(m.get_type() == "COMMAND_ACK")
+
+
+@network
+def test_a_link_keeps_its_first_partner_and_reads_what_others_send() -> None:
+    """PX4 (mavlink_receiver.cpp): the first sender becomes the partner for good; later
+    senders are read, but what the vehicle sends still goes to the partner."""
+    async def main() -> None:
+        gcs, first, second = Listener(), Listener("127.0.0.3"), Listener("127.0.0.4")
+        second.mav = M.MAVLink(None, srcSystem=254, srcComponent=190)
+        try:
+            async with await Fleet.start(
+                [VehicleConfig(uav_id=1)], base_port=gcs.port - 1, host="127.0.0.2",
+                gcs_host="127.0.0.1",
+            ) as fleet:
+                (info,) = fleet.infos
+                vehicle = ("127.0.0.2", info.local_port)
+                first.send_heartbeat(vehicle)
+                got = await recv_until(first, lambda m: m.get_type() == "HEARTBEAT", 5)
+                assert any(m.get_type() == "HEARTBEAT" for m in got)
+                # A second ground station's command is executed, and its ACK (addressed
+                # to system 254) goes to the partner, not back to the second one.
+                second.sock.sendto(command_long(second, 512, 148), vehicle)  # REQUEST_MESSAGE
+                got = await recv_until(first, is_ack, 5)
+                acks = [m for m in got if is_ack(m)]
+                assert [(a.command, a.target_system) for a in acks] == [(512, 254)]
+                # Neither the second sender nor the preset address gets anything: a
+                # heartbeat from the first proves the vehicle is still sending.
+                second.send_heartbeat(vehicle)
+                gcs.pending()  # what left before the partner was taken
+                await recv_until(first, lambda m: m.get_type() == "HEARTBEAT", 5)
+                await recv_until(first, lambda m: m.get_type() == "HEARTBEAT", 5)
+                assert second.pending() == [] and gcs.pending() == []
+                assert fleet.endpoints[0].remote == ("127.0.0.3", first.port)
+        finally:
+            for listener in (gcs, first, second):
+                listener.close()
+
+    asyncio.run(main())
+
+
+@network
+def test_a_preset_partner_on_another_host_is_kept_for_three_seconds() -> None:
+    """PX4 replaces a preset partner other than 127.0.0.1 (`-t`) only 3 s after boot,
+    and reads nothing before: a GCS elsewhere keeps the link while the vehicle boots."""
+    async def main() -> None:
+        preset, caller = Listener("127.0.0.2"), Listener("127.0.0.3")
+        try:
+            async with await Fleet.start(
+                [VehicleConfig(uav_id=1)], base_port=preset.port - 1, gcs_host="127.0.0.2",
+                speedup=2.0,
+            ) as fleet:
+                (info,) = fleet.infos
+                vehicle = ("127.0.0.1", info.local_port)
+                caller.sock.sendto(command_long(caller, 512, 148), vehicle)
+                early = await recv_until(preset, lambda m: m.get_type() == "HEARTBEAT", 5)
+                sent_at = fleet.clock.now()
+                assert sent_at < 3.0  # the command went out while the partner was preset
+                assert fleet.core(1).stats.received == 0  # dropped unread
+                assert not [m for m in early if is_ack(m)]
+                while fleet.clock.now() < 3.0:
+                    await asyncio.sleep(0.05)
+                caller.send_heartbeat(vehicle)
+                got = await recv_until(caller, lambda m: m.get_type() == "HEARTBEAT", 5)
+                assert any(m.get_type() == "HEARTBEAT" for m in got)
+                assert fleet.endpoints[0].remote == ("127.0.0.3", caller.port)
+                assert fleet.core(1).stats.received == 1
+        finally:
+            preset.close()
+            caller.close()
+
+    asyncio.run(main())
+
+
+@network
+def test_the_gcs_link_shows_every_vehicle_on_one_port_and_keeps_its_own_replies() -> None:
+    """PX4 SITL's second link: every vehicle also sends to 14550 (here a free port) from
+    its own socket; a command on it is answered there, not on the API link."""
+    async def main() -> None:
+        api1, api2 = Listener(), Listener()
+        qgc = Listener()
+        try:
+            async with await Fleet.start(
+                [VehicleConfig(uav_id=1), VehicleConfig(uav_id=2)], base_port=0,
+                gcs={1: ("127.0.0.1", api1.port), 2: ("127.0.0.1", api2.port)},
+                gcs_link_port=qgc.port,
+            ) as fleet:
+                one, two = fleet.infos
+                assert (one.gcs_link_port, two.gcs_link_port) == (qgc.port, qgc.port)
+                assert one.gcs_link_local_port not in (None, one.local_port)
+                seen: set[tuple[int, tuple[str, int]]] = set()
+                end = time.monotonic() + 5
+                while len({s for s, _ in seen}) < 2 and time.monotonic() < end:
+                    seen |= set(heartbeats(await qgc.recv(0.05)))
+                assert seen == {(1, ("127.0.0.1", one.gcs_link_local_port)),
+                                (2, ("127.0.0.1", two.gcs_link_local_port))}
+                assert one.gcs_link_local_port is not None
+                qgc.sock.sendto(command_long(qgc, 512, 148), ("127.0.0.1",
+                                                              one.gcs_link_local_port))
+                got = await recv_until(qgc, lambda m: is_ack(m) and m.get_srcSystem() == 1, 5)
+                assert [a.command for a in got if is_ack(a)] == [512]
+                on_api = await recv_until(api1, lambda m: m.get_type() == "HEARTBEAT", 5)
+                assert not [m for m in on_api + api1.pending() if is_ack(m)]
+        finally:
+            for listener in (api1, api2, qgc):
+                listener.close()
+
+    asyncio.run(main())
+
+
 @network
 def test_start_refuses_gcs_ids_that_are_not_in_the_fleet() -> None:
     async def main() -> None:
@@ -211,10 +348,12 @@ def test_start_refuses_gcs_ids_that_are_not_in_the_fleet() -> None:
 @network
 def test_cli_json_names_bind_gcs_and_both_connect_strings() -> None:
     first, second = Listener("127.0.0.1"), Listener("127.0.0.3")
+    qgc = Listener("127.0.0.1")
     proc = subprocess.Popen(
         [sys.executable, "-m", "gcs_bridge.cli", "mock", "--count", "2", "--json",
          "--host", "127.0.0.2", "--gcs-host", "127.0.0.1", "--base-port", str(first.port - 1),
-         "--gcs", f"2=127.0.0.3:{second.port}", "--duration", "30"],
+         "--gcs", f"2=127.0.0.3:{second.port}", "--duration", "30",
+         "--gcs-link-port", str(qgc.port)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
         env={**os.environ, "PYTHONPATH": str(ROOT)},
     )
@@ -225,18 +364,25 @@ def test_cli_json_names_bind_gcs_and_both_connect_strings() -> None:
         assert v1 == {"id": 1, "sysid": 1, "connect": f"udpin:127.0.0.1:{first.port}",
                       "connect_out": f"udpout:127.0.0.2:{p1}",
                       "bind": {"host": "127.0.0.2", "port": p1},
-                      "gcs": {"host": "127.0.0.1", "port": first.port}}
+                      "gcs": {"host": "127.0.0.1", "port": first.port},
+                      "gcs_link": {"host": "127.0.0.1", "port": qgc.port,
+                                   "bind_port": v1["gcs_link"]["bind_port"]}}
+        assert v1["gcs_link"]["bind_port"] not in (p1, p2)
         assert v2 == {"id": 2, "sysid": 2, "connect": f"udpin:127.0.0.3:{second.port}",
                       "connect_out": f"udpout:127.0.0.2:{p2}",
                       "bind": {"host": "127.0.0.2", "port": p2},
-                      "gcs": {"host": "127.0.0.3", "port": second.port}}
+                      "gcs": {"host": "127.0.0.3", "port": second.port},
+                      "gcs_link": {"host": "127.0.0.3", "port": qgc.port,
+                                   "bind_port": v2["gcs_link"]["bind_port"]}}
 
-        async def both() -> list[list[tuple[Any, tuple[str, int]]]]:
-            return list(await asyncio.gather(first.recv(1.5), second.recv(1.5)))
+        async def each() -> list[list[tuple[Any, tuple[str, int]]]]:
+            return list(await asyncio.gather(first.recv(1.5), second.recv(1.5), qgc.recv(1.5)))
 
-        got1, got2 = asyncio.run(both())
+        got1, got2, on_qgc = asyncio.run(each())
         assert set(heartbeats(got1)) == {(1, ("127.0.0.2", p1))}
         assert set(heartbeats(got2)) == {(2, ("127.0.0.2", p2))}
+        # Vehicle 2's GCS host is 127.0.0.3, where nothing listens on that port.
+        assert set(heartbeats(on_qgc)) == {(1, ("127.0.0.2", v1["gcs_link"]["bind_port"]))}
         proc.send_signal(signal.SIGTERM)
         assert proc.wait(10) == 0
     finally:
@@ -248,6 +394,7 @@ def test_cli_json_names_bind_gcs_and_both_connect_strings() -> None:
                 f.close()
         first.close()
         second.close()
+        qgc.close()
 
 
 @pytest.mark.parametrize(("argv", "message"), [
