@@ -5,6 +5,12 @@ the client is tested against the protocol, not against itself. It behaves like
 PX4's mission manager: it drives item requests with its own 250 ms retry,
 answers a duplicate last item with a repeated ACK, and keeps its old mission
 until an upload completes.
+
+`rerequest=False` makes a vehicle that never re-requests by itself: a lost
+request is recovered only by the client resending its last item, which the
+vehicle answers by asking again for the item it expects. `stale_ack_after=k`
+makes it send an extra MISSION_ACK ACCEPTED (a late ACK of an earlier
+transfer) right after it receives item k of an upload.
 """
 
 from __future__ import annotations
@@ -30,12 +36,16 @@ class VehiclePeer:
         item_timeout: float = 0.25,
         retries: int = 5,
         mute: bool = False,
+        rerequest: bool = True,
+        stale_ack_after: int | None = None,
     ) -> None:
         self.sysid, self.compid = sysid, compid
         self.legacy_request = legacy_request
         self.nack_count = nack_count
         self.item_timeout, self.retries = item_timeout, retries
         self.mute = mute
+        self.rerequest = rerequest
+        self.stale_ack_after = stale_ack_after
         self.mission: list[Msg] = []  # committed MISSION_ITEM_INT messages
         self.commits = 0
         self._rx: list[Msg] | None = None  # upload in progress
@@ -59,9 +69,11 @@ class VehiclePeer:
         self._send(msg("MISSION_ACK", target_system=255, target_component=190, type=code))
 
     def get_timer(self) -> float | None:
-        return self._timer
+        return self._timer if self.rerequest else None
 
     def handle_timer(self, now: float) -> None:
+        if not self.rerequest:
+            return
         if self._timer is None or now < self._timer or self._rx is None:
             return
         self._tries += 1
@@ -91,9 +103,13 @@ class VehiclePeer:
                     self._ack(0)  # our ACK was lost; say it again
                 return
             if m.seq != len(self._rx):
+                if not self.rerequest and m.seq < len(self._rx):
+                    self._request(len(self._rx), now)  # a resent item: ask for the next
                 return  # out of order: the retry timer re-requests what we need
             self._rx.append(m)
             self._tries = 0
+            if m.seq == self.stale_ack_after and len(self._rx) < self._rx_count:
+                self._ack(0)
             if len(self._rx) == self._rx_count:
                 self.mission, self._rx, self._timer = self._rx, None, None
                 self.commits += 1

@@ -3,7 +3,8 @@
 Whatever a broken or hostile vehicle sends, in any order, the client raises
 nothing, sends an item only when it was requested and only after the item
 before it went out in the same transfer, and always finishes (success or a
-typed error) once time runs on.
+typed error) once time runs on; an upload that ends ok sent every item in
+its last transfer first.
 """
 
 from __future__ import annotations
@@ -69,6 +70,7 @@ def test_any_inbound_traffic(op: str, script: list[tuple[str, int]]) -> None:
                 ever_sent.add(k)
 
     drain()
+    items_at_outcome: set[int] = set()
     last_req = -1
     next_item = 0
     for action, r in script:
@@ -110,7 +112,9 @@ def test_any_inbound_traffic(op: str, script: list[tuple[str, int]]) -> None:
             now += 0.01
             c.receive(_from_vehicle(m, sysid), now)
         drain()
-        outcome = outcome or c.poll()
+        if outcome is None:
+            outcome = c.poll()
+            items_at_outcome = set(sent_this_transfer)
     # liveness: with time running on and nothing arriving, it always finishes
     for _ in range(100):
         t = c.get_timer()
@@ -119,8 +123,14 @@ def test_any_inbound_traffic(op: str, script: list[tuple[str, int]]) -> None:
         now = max(now, t)
         c.handle_timer(now)
         drain()
-    outcome = outcome or c.poll()
+    if outcome is None:
+        outcome = c.poll()
+        items_at_outcome = set(sent_this_transfer)
     event(f"{op}: all items sent {len(ever_sent) == N}, ok {outcome is not None and outcome.ok}")
     assert not c.busy
     assert outcome is not None
     assert outcome.ok or isinstance(outcome.error, MissionError)
+    if outcome.ok and op.startswith("upload"):
+        # ok means the vehicle acknowledged after every item of this transfer went out
+        assert items_at_outcome == set(range(N)), items_at_outcome
+        assert outcome.accepted_at is not None
