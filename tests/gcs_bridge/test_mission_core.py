@@ -64,7 +64,10 @@ def test_legacy_request_answered_with_int_items() -> None:
     up = Channel()
     c.upload(items(3), 0.0)
     run(c, p, up, Channel())
-    assert c.poll().ok  # type: ignore[union-attr]
+    out = c.poll()
+    assert out is not None and out.ok
+    assert [MissionItem.from_message(m) for m in p.mission] == items(3)
+    assert p.requests_sent == [0, 1, 2]  # as legacy MISSION_REQUESTs
     assert {m.get_type() for m in up.sent} == {"MISSION_COUNT", "MISSION_ITEM_INT"}
 
 
@@ -73,7 +76,9 @@ def test_first_count_lost_is_resent() -> None:
     up = Channel(drop=lambda i, m: i == 0)
     c.upload(items(2), 0.0)
     t = run(c, p, up, Channel())
-    assert c.poll().ok  # type: ignore[union-attr]
+    out = c.poll()
+    assert out is not None and out.ok
+    assert [MissionItem.from_message(m) for m in p.mission] == items(2) and p.commits == 1
     assert [m.get_type() for m in up.sent[:2]] == ["MISSION_COUNT", "MISSION_COUNT"]
     assert t >= 1.5  # waited the protocol timeout, not less
 

@@ -15,7 +15,7 @@ from gcs_bridge.mesh.core import GossipCore, RelayMode, RelayPolicy, ReplayWindo
 from gcs_bridge.mesh.envelope import Codec, DropReason, LocalMeshError
 from gcs_bridge.mesh.radio import DelayedRadio, RangeRadio
 
-from .helpers import KEY, SWARM, build_bus, config, receivers, static
+from .helpers import build_bus, config, receivers, static
 
 # A-B-C-D on a line, 100 m apart, radius 150 m: each hears only its neighbours.
 CHAIN = [(0.0, 0.0), (100.0, 0.0), (200.0, 0.0), (300.0, 0.0)]
@@ -255,12 +255,15 @@ def test_scripted_reorder_keeps_once_delivery() -> None:
     # Relay copies arrive before the originals; the receiver still delivers once.
     bus = build_bus([(0.0, 0.0), (10.0, 0.0), (20.0, 0.0)], 100.0)
     bus.link = lambda tx, rx, t, now: 5.0 if t.envelope.hop == 0 and rx == 3 else 0.0
-    for _ in range(5):
-        bus.send(1, "k", b"")
+    sent = [bus.send(1, "k", b"") for _ in range(5)]
     bus.run()
     assert [d.envelope.hop for d in bus.delivered[3]] == [1] * 5
+    # each of the five messages exactly once, as U1 sent it
+    assert sorted((d.envelope.origin, d.envelope.seq) for d in bus.delivered[3]) == [
+        (1, seq) for seq in sorted(sent)
+    ]
+    assert len(set(sent)) == 5
     assert bus.cores[3].stats.dropped[DropReason.DUPLICATE] == 5
-    assert SWARM and KEY  # shared constants used by helpers
 
 
 def test_relay_copy_first_then_original_still_relayed_once() -> None:
