@@ -2,22 +2,49 @@
 
 Each run is the real product: MAVLink over UDP, Zenoh over loopback TCP,
 spawned processes. Assertions check the report against independent facts:
-the planner on the snapshot the agents replanned on, the paper's Table 11
-for 4.2.2, and the vehicles' own read-back missions.
+the paper's Table 11 for 4.2.2 and a stated outcome for 4.2.1, both written
+here literally; the positions the agents replanned on against the mock
+vehicles' own telemetry logs; the planner on the snapshot the agents
+replanned on; the vehicles' own read-back missions. Every run must leave no
+process and no socket behind (`no_leftovers`, tests/support/leftovers.py), as
+docs/closed-loop.md promises.
 """
 
 from __future__ import annotations
 
+import math
 import multiprocessing as mp
 from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 
 from gcs_bridge.sitl.runner import closed_loop
 from planners.scenario import config_path, load_scenario
 
-pytestmark = [pytest.mark.network, pytest.mark.timeout(240)]
+pytestmark = [
+    pytest.mark.network, pytest.mark.timeout(240), pytest.mark.usefixtures("no_leftovers"),
+]
+
+# The paper's Table 11 (section 4.2.2, 表11, /work/shared/paper; also
+# tests/data/paper_tables.yaml table_11_expected), column by column:
+# UAV: (initial task 初规划, replanned task 重规划 or None, note 说明).
+# 执行新任务,重规划航迹 = "new task" on a new path; 退出任务 = "exits";
+# 执行原任务,原航迹飞行 = "keeps" its task, on its old path. T1 (general) is
+# dropped: 任务完成率最大化为80%.
+TABLE_11: dict[int, tuple[int, int | None, str]] = {
+    1: (1, 2, "new task"),
+    2: (5, None, "exits"),
+    3: (2, None, "exits"),
+    4: (4, 4, "keeps"),
+    5: (3, 3, "keeps"),
+    6: (3, None, "exits"),
+    7: (5, 5, "keeps"),
+}
+# The faults of 4.2.2 as the paper states them (U2 允飞-重大型, U4 允飞-轻微型,
+# U3 and U6 断飞型), which the bridges must have assessed from telemetry alone.
+FAULTS_4_2_2 = {2: ("AF", "serious"), 4: ("AF", "minor"), 3: ("NF", None), 6: ("NF", None)}
 
 
 def fly(name: str, out: Path, **kw: Any) -> dict[str, Any]:
@@ -25,6 +52,104 @@ def fly(name: str, out: Path, **kw: Any) -> dict[str, Any]:
     report = closed_loop(config_path(name), sc.sitl, out=out, progress=False, **kw)
     assert not mp.active_children(), "a process was left running"
     return report
+
+
+def flies_table_11(report: dict[str, Any]) -> None:
+    """Every column of Table 11, and only U1 is sent a new mission (a new
+    path): the UAVs that keep their task fly their old path."""
+    got = {int(k): (u["initial_task"], u["final_task"], u["note"])
+           for k, u in report["uavs"].items()}
+    assert got == TABLE_11
+    assert report["task_completion_rate"] == pytest.approx(0.8)
+    assert {int(k) for k, u in report["uavs"].items() if u["new_mission_acked"]} == {1}
+
+
+# Where the agents replanned from, against the vehicles' own telemetry. An
+# agent's evaluation position is where it will be at t + t_d + delta: LEAD_M
+# ahead on its path (cruise 10 m/s, sitl.cruise_speed_mps of both scenarios,
+# times t_d 2 s + delta 1 s, config/defaults.yaml). The scenarios' faults strike
+# at FAULT_AT_S of simulated time.
+FAULT_AT_S = 20.0
+CRUISE_MPS = 10.0
+LEAD_M = CRUISE_MPS * (2.0 + 1.0)
+WINDOW_S = 15.0  # after the fault: every replanning here is done within 1 s wall (10 s sim)
+NEAR_M = 5.0  # GLOBAL_POSITION_INT spacing, the mock's 2 m acceptance radius, rounding
+WGS84_A, WGS84_F = 6378137.0, 1 / 298.257223563
+
+
+def vehicle_track(
+    tlog: Path, sysid: int, origin: tuple[float, ...]
+) -> list[tuple[float, float, float]]:
+    """(simulated s, x east m, y north m) of every GLOBAL_POSITION_INT the mock
+    vehicle sent, from its .tlog, on the scenario's local plane (WGS-84 radii at
+    the origin, written here independently of planners/geo.py)."""
+    from pymavlink import mavutil
+
+    lat0, lon0 = math.radians(origin[0]), origin[1]
+    e2 = WGS84_F * (2 - WGS84_F)
+    w = 1 - e2 * math.sin(lat0) ** 2
+    meridian, normal = WGS84_A * (1 - e2) / w**1.5, WGS84_A / math.sqrt(w)
+    log = mavutil.mavlink_connection(str(tlog))
+    track = []
+    try:
+        while (m := log.recv_match(type="GLOBAL_POSITION_INT")) is not None:
+            if m.get_srcSystem() == sysid:
+                x = math.radians(m.lon / 1e7 - lon0) * normal * math.cos(lat0)
+                y = (math.radians(m.lat / 1e7) - lat0) * meridian
+                track.append((m.time_boot_ms / 1000, x, y))
+    finally:
+        log.close()
+    return track
+
+
+def snapshot_positions_are_the_vehicles(report: dict[str, Any], out: Path, name: str) -> None:
+    """The positions in the run's snapshot (what the agents replanned on) are
+    their vehicles': every one within LEAD_M + NEAR_M of where its vehicle was
+    after the fault; and for a subsystem member that flew on (kept or got a
+    task), the prediction came true: its vehicle passed within NEAR_M of it,
+    no sooner than it could have at cruise speed from where it was at the fault."""
+    origin = load_scenario(config_path(name)).origin
+    snap = yaml.safe_load(Path(report["files"]["snapshot"]).read_text())
+    members = {m for ms in report["reference"]["agent_subsystems"].values() for m in ms}
+    assert members, report["reference"]
+    flew_on = {int(k) for k, u in report["uavs"].items() if u["final_task"] is not None}
+    checked = set()
+    for u in snap["uavs"]:
+        uid, pos = u["id"], tuple(u["position_m"])
+        track = vehicle_track(out / "tlogs" / f"vehicle_{uid}.tlog", uid, origin)
+        after = [(t, math.dist((x, y), pos)) for t, x, y in track
+                 if FAULT_AT_S <= t <= FAULT_AT_S + WINDOW_S]
+        assert after, f"U{uid}: no telemetry after the fault"
+        nearest = min(d for _, d in after)
+        assert nearest <= LEAD_M + NEAR_M, f"U{uid} replanned from {pos}, {nearest:.0f} m off"
+        if uid in members and uid in flew_on:
+            earliest = FAULT_AT_S + LEAD_M / CRUISE_MPS - 0.5
+            passed = [t for t, d in after if d <= NEAR_M]
+            assert passed and min(passed) >= earliest, (uid, pos, passed[:3], nearest)
+            checked.add(uid)
+    assert checked, "no member flew on: nothing to compare a prediction with"
+
+
+def outcome_4_2_1(report: dict[str, Any]) -> None:
+    """docs/closed-loop.md: only U1 (AF serious, 400 m of range, about 700 m
+    from T1) asks for replanning; it exits and returns; 80 % of the tasks are
+    covered; U2 (1400 m) and the others keep theirs. Which task is dropped
+    depends on U4 (AF moderate, 900 m of range) reaching T4 from where it
+    replans (a few metres either way with the live estimates): if it can,
+    T1 is dropped (the docs' case); if it cannot, U4 takes T1 and T4 is."""
+    keeps_t4 = {1: None, 2: 5, 3: 2, 4: 4, 5: 3, 6: 3, 7: 5}
+    takes_t1 = {1: None, 2: 5, 3: 2, 4: 1, 5: 3, 6: 3, 7: 5}
+    final = {int(k): u["final_task"] for k, u in report["uavs"].items()}
+    assert final in (keeps_t4, takes_t1), final
+    assert report["task_completion_rate"] == pytest.approx(0.8)
+    requests = {uid for _, uid, n in report["timeline_ms"] if n == "request_sent"}
+    assert requests == {1}
+    assert report["uavs"]["1"]["exit_acked"] and report["uavs"]["1"]["note"] == "exits"
+    # the choice follows the reachability the agents replanned with
+    snap = yaml.safe_load(Path(report["files"]["snapshot"]).read_text())
+    range_4 = next(f["range_m"] for f in snap["faults"] if f["uav"] == 4)
+    reaches_t4 = snap["path_estimates_m"][4][4] <= range_4
+    assert (final == keeps_t4) == reaches_t4, (final, snap["path_estimates_m"][4], range_4)
 
 
 def check_common(report: dict[str, Any]) -> None:
@@ -43,12 +168,13 @@ def check_common(report: dict[str, Any]) -> None:
 
 
 def test_paper_4_2_2_flies_table_11(tmp_path: Path) -> None:
-    report = fly("paper_4_2_2.yaml", tmp_path)
+    report = fly("paper_4_2_2.yaml", tmp_path, tlog=True)
     check_common(report)
-    # Table 11 (the paper's own result), reproduced with live estimates
-    final = {int(k): v["final_task"] for k, v in report["uavs"].items()}
-    assert final == {1: 2, 2: None, 3: None, 4: 4, 5: 3, 6: None, 7: 5}
-    assert report["task_completion_rate"] == pytest.approx(0.8)
+    flies_table_11(report)  # the paper's own result, reproduced with live estimates
+    faults = {int(k): (u["fault"], u["level"] if u["fault"] == "AF" else None)
+              for k, u in report["uavs"].items() if u["fault"] is not None}
+    assert faults == FAULTS_4_2_2
+    snapshot_positions_are_the_vehicles(report, tmp_path, "paper_4_2_2.yaml")
     # the default allocator flew: every subsystem's certified optimum
     assert report["allocator"] == "optimal"
     assert report["allocations"] and {a["method"] for a in report["allocations"]} == {"exact"}
@@ -57,9 +183,10 @@ def test_paper_4_2_2_flies_table_11(tmp_path: Path) -> None:
 
 
 def test_paper_4_2_1_flies_to_completion(tmp_path: Path) -> None:
-    report = fly("paper_4_2_1.yaml", tmp_path)
+    report = fly("paper_4_2_1.yaml", tmp_path, tlog=True)
     check_common(report)
-    assert report["uavs"]["1"]["final_task"] is None  # U1 (AF serious, 400 m) exits
+    outcome_4_2_1(report)
+    snapshot_positions_are_the_vehicles(report, tmp_path, "paper_4_2_1.yaml")
     assert report["replans"] >= 1
 
 
@@ -101,8 +228,7 @@ def test_signed_closed_loop(tmp_path: Path) -> None:
     assert "LOCAL_POSITION_NED" in kinds
     after = kinds[kinds.index("MISSION_COUNT") :]
     assert "LOCAL_POSITION_NED" not in after[20:] and "GLOBAL_POSITION_INT" in after
-    final = {int(k): v["final_task"] for k, v in report["uavs"].items()}
-    assert final == {1: 2, 2: None, 3: None, 4: 4, 5: 3, 6: None, 7: 5}
+    flies_table_11(report)
 
 
 @pytest.mark.slow
@@ -156,8 +282,7 @@ def test_closed_loop_over_a_lossy_radio(tmp_path: Path) -> None:
                          out=tmp_path, progress=False)
     assert not mp.active_children()
     check_common(report)
-    final = {int(k): v["final_task"] for k, v in report["uavs"].items()}
-    assert final == {1: 2, 2: None, 3: None, 4: 4, 5: 3, 6: None, 7: 5}
+    flies_table_11(report)
 
 
 @pytest.mark.slow
@@ -175,8 +300,7 @@ def test_4_2_2_with_ardupilot_vehicles_flies_table_11(
                          out=tmp_path, progress=False, all_autopilots=True)
     assert not mp.active_children(), "a process was left running"
     check_common(report)
-    final = {int(k): v["final_task"] for k, v in report["uavs"].items()}
-    assert final == {1: 2, 2: None, 3: None, 4: 4, 5: 3, 6: None, 7: 5}
+    flies_table_11(report)
     want = {u: "ardupilot-copter" if autopilot == "ardupilot" or u % 2 == 0 else "px4"
-            for u in final}
+            for u in TABLE_11}
     assert {int(k): v["autopilot"] for k, v in report["uavs"].items()} == want

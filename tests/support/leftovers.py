@@ -12,8 +12,10 @@ process or port behind. `Leftovers` checks it on Linux without psutil:
   local address and state come from /proc/<pid>/net/{tcp,tcp6,udp,udp6}
   (read per network namespace, so bridges run in namespaces of their own are
   seen too);
-- before the test the inet sockets of this process are recorded; afterwards
-  any other marked or descendant process still alive, and any inet socket
+- before the test the inet sockets and descendants of this process are
+  recorded; afterwards any other marked or descendant process still alive
+  (multiprocessing's resource tracker aside, which lives as long as this
+  interpreter), and any inet socket
   (bound UDP, TCP in any state but TIME_WAIT, which no process owns) of this
   process or of such a process that was not there before, is a leftover.
   Sockets close when their process exits, which may take a moment after a
@@ -34,6 +36,9 @@ from pathlib import Path
 
 MARK_VAR = "UAV_REPLAN_TEST_MARK"
 PROC = Path("/proc")
+# multiprocessing's resource tracker: one per interpreter, started by the first
+# spawned child and alive until the interpreter exits; it holds no socket
+INFRASTRUCTURE = ("from multiprocessing.resource_tracker import main",)
 TCP_STATES = {
     "01": "ESTABLISHED", "02": "SYN_SENT", "03": "SYN_RECV", "04": "FIN_WAIT1",
     "05": "FIN_WAIT2", "06": "TIME_WAIT", "07": "CLOSE", "08": "CLOSE_WAIT",
@@ -175,9 +180,13 @@ class Leftovers:
     def __init__(self) -> None:
         self.mark = uuid.uuid4().hex
         self.before = {s.inode for s in inet_sockets([os.getpid()])}
+        self.procs_before = started_processes(self.mark)  # descendants from earlier tests
 
     def find(self) -> tuple[set[int], list[InetSocket]]:
-        procs = started_processes(self.mark)
+        procs = {
+            p for p in started_processes(self.mark) - self.procs_before
+            if not any(k in _cmdline(p) for k in INFRASTRUCTURE)
+        }
         socks = [
             s for s in inet_sockets([os.getpid(), *procs]) if s.inode not in self.before
         ]
