@@ -206,3 +206,21 @@ def test_build_topology_explicit_links_win_over_positions() -> None:
     computed = build_topology(uavs, 500.0)
     assert dict(computed.circle) == {1: frozenset({2}), 2: frozenset({1})}
     assert computed.distance(1, 2) == pytest.approx(10.0)
+
+
+def test_a_uav_missing_from_levels_counts_as_healthy() -> None:
+    # Merge: U1 has no level (healthy, 0), U2 level 1, equal circles: U2's
+    # higher level wins over U1's lower id.
+    topo = topology({1: {2, 10}, 2: {20}})
+    assert as_tuples(divide(topo, [1, 2], {2: 1})) == [(2, (1, 2, 20), (1,))]
+    # Membership: centre U1 without a level against centre U2 at level 1.
+    pos = {1: (0.0, 0.0), 2: (1000.0, 0.0), 9: (400.0, 0.0)}
+    topo = topology({1: {9}, 2: {9}}, pos)
+    assert as_tuples(divide(topo, [1, 2], {2: 1})) == [(1, (1,), ()), (2, (2, 9), ())]
+
+
+def test_a_requesting_uav_the_topology_does_not_know_is_a_centre_alone() -> None:
+    # U5 requests but has no circle entry at all (no position, no links).
+    topo = topology({1: {2}})
+    subs = divide(topo, [1, 5], {1: 2, 5: 3})
+    assert as_tuples(subs) == [(1, (1, 2), ()), (5, (5,), ())]
