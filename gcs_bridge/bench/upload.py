@@ -1,11 +1,14 @@
 """Mission upload + readback on loopback, ours beside MAVSDK (`uav-replan bench upload`).
 
-One sitl_mock process (spawned) runs two identical vehicles; our client talks
-to vehicle 1, MAVSDK 4 (C++ core through ctypes) to vehicle 2, in the same run
-and in alternating order. Each repetition uploads a fresh 100-item mission and
-downloads it again to verify (ours: ``upload(verify=True)``; MAVSDK:
-``upload_mission`` then ``download_mission`` and a comparison). Reported: the
-wall time per verified upload (median, min, max) and ours / MAVSDK (< 1 means
+One sitl_mock process (spawned) runs two identical vehicles, PX4 or ArduPilot
+Copter; our client talks to vehicle 1, MAVSDK 4 (C++ core through ctypes) to
+vehicle 2, in the same run and in alternating order. Each repetition uploads a
+fresh 100-item mission and downloads it again to verify (ours: a verified upload
+with the vehicle's dialect, as `uav-replan upload --verify`; MAVSDK:
+``upload_mission`` then ``download_mission`` and a comparison). On ArduPilot
+both send a home item first (seq 0, which ArduPilot rewrites and neither
+compares), so 101 items go up and come back. Reported: the wall time per
+verified upload (median, min, max) and ours / MAVSDK (< 1 means
 ours is faster). Loopback only: no loss, so this measures protocol pacing and
 per-message overhead, not retry strategy.
 
@@ -25,6 +28,7 @@ import statistics
 import time
 from typing import Any
 
+from gcs_bridge.mavlink.dialect import Dialect, dialect_of
 from gcs_bridge.mavlink.files import waypoints_to_items
 from gcs_bridge.mavlink.link import MavlinkAdapter
 from gcs_bridge.mavlink.mission import MissionItem
@@ -35,14 +39,16 @@ log = logging.getLogger(__name__)
 ORIGIN = (47.397742, 8.545594, 488.0)
 
 
-def _serve(base_port: int, duration_s: float, q: Any) -> None:  # pragma: no cover - child
+def _serve(base_port: int, duration_s: float, q: Any,
+           autopilot: str = "px4") -> None:  # pragma: no cover - child
     import asyncio
 
     from sitl_mock.adapter import Fleet
     from sitl_mock.core import VehicleConfig
 
     async def main() -> None:
-        configs = [VehicleConfig(i, position=(0.0, 0.0), origin=ORIGIN) for i in (1, 2)]
+        configs = [VehicleConfig(i, position=(0.0, 0.0), origin=ORIGIN, autopilot=autopilot)
+                   for i in (1, 2)]
         fleet = await Fleet.start(configs, base_port=base_port)
         q.put("up")
         try:
@@ -58,7 +64,8 @@ def _mission(n: int, k: int) -> list[MissionItem]:
     return waypoints_to_items(pts, ORIGIN, 20.0 + k % 5, acceptance_radius_m=2.0)
 
 
-def _session(base: int, n_items: int, reps: int, seed: int, lossy: float) -> dict[str, Any]:
+def _session(base: int, n_items: int, reps: int, seed: int, lossy: float,
+             autopilot: str = "px4") -> dict[str, Any]:
     """One mock process with vehicles 1 (ours) and 2 (MAVSDK) sending to base + 1, base + 2."""
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins import mission_raw
@@ -67,7 +74,7 @@ def _session(base: int, n_items: int, reps: int, seed: int, lossy: float) -> dic
 
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
-    proc = ctx.Process(target=_serve, args=(base, 900.0, q), daemon=True)
+    proc = ctx.Process(target=_serve, args=(base, 900.0, q, autopilot), daemon=True)
     relays: RelayThread | None = None
     ours_port, mavsdk_port = base + 1, base + 2
     if lossy:
@@ -83,17 +90,21 @@ def _session(base: int, n_items: int, reps: int, seed: int, lossy: float) -> dic
         gcs.add_any_connection(f"udpin://127.0.0.1:{mavsdk_port}")
         proc.start()
         q.get(timeout=60)
-        ours.attach(ours.wait_heartbeat(30, system_id=1), mission_config=MissionConfig())
+        ours.wait_heartbeat(30, system_id=1)
+        dialect = dialect_of(ours.autopilots.get(1), ours.vehicle_types.get(1))
+        ours.attach(1, mission_config=dialect.mission_config(MissionConfig()))
         system = gcs.first_autopilot(timeout_s=30)
         if system is None:
             raise RuntimeError("MAVSDK saw no autopilot")
         raw = mission_raw.MissionRaw(system)
+        home = (int(ORIGIN[0] * 1e7), int(ORIGIN[1] * 1e7))
         for r in range(reps):
-            items = _mission(n_items, seed + r)
+            items = dialect.mission(_mission(n_items, seed + r), home)
             order = ("ours", "mavsdk") if r % 2 == 0 else ("mavsdk", "ours")
             for who in order:
                 t0 = time.perf_counter()
-                ok = _ours(ours, items) if who == "ours" else _mavsdk(raw, mission_raw, items)
+                ok = (_ours(ours, items, dialect) if who == "ours"
+                      else _mavsdk(raw, mission_raw, items, dialect.first_seq))
                 if ok:
                     times[who].append(time.perf_counter() - t0)
                 else:
@@ -113,6 +124,7 @@ def _session(base: int, n_items: int, reps: int, seed: int, lossy: float) -> dic
 
     so, sm = stats(times["ours"]), stats(times["mavsdk"])
     return {
+        "autopilot": autopilot,
         "items": n_items,
         "repetitions": reps,
         "drop_each_way": lossy,
@@ -123,12 +135,16 @@ def _session(base: int, n_items: int, reps: int, seed: int, lossy: float) -> dic
     }
 
 
-def _ours(adapter: MavlinkAdapter, items: list[MissionItem]) -> bool:
-    out = adapter.upload(items, verify=True, timeout_s=300)
-    return out.ok and out.items == tuple(items)
+def _ours(adapter: MavlinkAdapter, items: list[MissionItem], dialect: Dialect) -> bool:
+    # What `uav-replan upload --verify` does: the readback compared as the vehicle
+    # stores items, from its first flown item.
+    s = adapter._need_session()
+    s.mission.upload(items, adapter.clock(), verify=True, verify_from=dialect.first_seq,
+                     same=dialect.same)
+    return adapter.run_until(s.mission.poll, 300).ok
 
 
-def _mavsdk(raw: Any, mission_raw: Any, items: list[MissionItem]) -> bool:
+def _mavsdk(raw: Any, mission_raw: Any, items: list[MissionItem], first: int) -> bool:
     mitems = [
         mission_raw.MissionItem(
             i,
@@ -153,20 +169,27 @@ def _mavsdk(raw: Any, mission_raw: Any, items: list[MissionItem]) -> bool:
     except Exception as exc:  # MissionRawError: MAVSDK gave up (timeout, NACK)
         log.info("MAVSDK transfer failed: %s", exc)
         return False
-    return [(b.x, b.y, b.z) for b in back] == [(it.x, it.y, it.z) for it in items]
+    if len(back) != len(items):
+        return False
+    return ([(b.x, b.y, round(b.z, 2)) for b in back[first:]]
+            == [(it.x, it.y, round(it.z, 2)) for it in items[first:]])
 
 
 LOSSES = (0.05, 0.2)
 
 
 def run(quick: bool, seed: int) -> dict[str, Any]:
-    clean = _session(free_udp_base([1, 2]), 100, 3 if quick else 10, seed, 0.0)
+    reps = 3 if quick else 10
+    clean = _session(free_udp_base([1, 2]), 100, reps, seed, 0.0)
+    ardupilot = _session(free_udp_base([1, 2]), 100, reps, seed, 0.0, "ardupilot")
     lossy = [_session(free_udp_base([1, 2]), 20, 3 if quick else 6, seed, p) for p in LOSSES]
     return {
         "seed": seed,
         "loopback": clean,
+        "loopback_ardupilot": ardupilot,
         "lossy": lossy,
         "ratio_ours_over_mavsdk": clean["ratio_ours_over_mavsdk"],
+        "ratio_ours_over_mavsdk_ardupilot": ardupilot["ratio_ours_over_mavsdk"],
     }
 
 
@@ -174,10 +197,10 @@ def format_table(result: dict[str, Any]) -> str:
     lines = [
         f"upload: upload + readback verify to sitl_mock, ours beside MAVSDK "
         f"(seed {result['seed']})",
-        f"{'link':<22} {'client':<8} {'ok':>7} {'median s':>9} {'min s':>8} {'max s':>8}",
+        f"{'link':<30} {'client':<8} {'ok':>7} {'median s':>9} {'min s':>8} {'max s':>8}",
     ]
-    for r in [result["loopback"], *result["lossy"]]:
-        link = f"{r['items']} items, " + (
+    for r in [result["loopback"], result["loopback_ardupilot"], *result["lossy"]]:
+        link = f"{r['autopilot']}, {r['items']} items, " + (
             f"{100 * r['drop_each_way']:.0f} % drop" if r["drop_each_way"] else "no loss"
         )
         for name, key in (("ours", "ours"), ("MAVSDK", "mavsdk")):
@@ -188,10 +211,10 @@ def format_table(result: dict[str, Any]) -> str:
                 if s is None
                 else (f"{s['median']:.3f}", f"{s['min']:.3f}", f"{s['max']:.3f}")
             )
-            lines.append(f"{link:<22} {name:<8} {ok:>7} {cells[0]:>9} {cells[1]:>8} {cells[2]:>8}")
+            lines.append(f"{link:<30} {name:<8} {ok:>7} {cells[0]:>9} {cells[1]:>8} {cells[2]:>8}")
         ratio = r["ratio_ours_over_mavsdk"]
         lines.append(
-            f"{'':<22} ratio ours / MAVSDK (median): "
+            f"{'':<30} ratio ours / MAVSDK (median): "
             + ("-" if ratio is None else f"{ratio:.2f}")
             + " (< 1: ours faster)"
         )
