@@ -1,52 +1,61 @@
-"""`uav-replan sitl` as a user runs it: the report survives an interruption, --json."""
+"""`uav-replan sitl` as a user runs it: the report survives an interruption, --json.
+
+The runs are child processes whose pipes are read from the start; Ctrl-C
+comes once the progress line shows a replan (not after a fixed sleep); each
+run must leave no process or socket behind."""
 
 from __future__ import annotations
 
 import json
+import re
 import signal
-import subprocess
-import sys
-import time
 from pathlib import Path
 
 import pytest
 
 from gcs_bridge.sitl.state import RunState, UavRecord
+from tests.support.procs import Proc
 
-ROOT = Path(__file__).resolve().parents[2]
 pytestmark = [pytest.mark.network, pytest.mark.timeout(180)]
 
 
-def sitl(*args: str) -> subprocess.Popen[str]:
-    return subprocess.Popen(
-        [sys.executable, "-m", "gcs_bridge.cli", "sitl", *args], cwd=ROOT,
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-    )
+def sitl(*args: str) -> Proc:
+    """`uav-replan sitl ARGS`, its pipes read from the start (tests/support/procs.py)."""
+    return Proc.cli("sitl", *args)
 
 
+def replanned(line: str) -> bool:
+    """A progress line (stderr, one every 5 s when not a terminal) after a replan."""
+    m = re.search(r"\| replans (\d+) \|", line)
+    return m is not None and int(m.group(1)) >= 1
+
+
+@pytest.mark.usefixtures("no_leftovers")
 def test_ctrl_c_writes_the_report_so_far(tmp_path: Path) -> None:
-    p = sitl("--out", str(tmp_path), "-q")
+    p = sitl("--out", str(tmp_path))
     try:
-        time.sleep(9.0)  # the fault (20 s simulated at x10) has come and gone
-        p.send_signal(signal.SIGINT)
-        out, err = p.communicate(timeout=90)
+        # the fault (20 s simulated at x10) has come and the fleet has replanned
+        p.wait_stderr(replanned, 90)
     finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait(10)
-    assert p.returncode == 130, err
+        code = p.stop(signal.SIGINT, grace_s=90)
+    assert code == 130 and not p.killed, p.stderr[-3000:]
     report = json.loads((tmp_path / "report.json").read_text())
     assert report["outcome"] == "interrupted" and not report["ok"]
+    assert report["replans"] >= 1
     assert report["files"]["report"] == str(tmp_path / "report.json")
     assert (tmp_path / "field.png").is_file() and (tmp_path / "snapshot.yaml").is_file()
-    assert "closed loop paper_4_2_2: interrupted" in out  # the table of what happened so far
+    assert "closed loop paper_4_2_2: interrupted" in p.stdout()  # the table so far
 
 
+@pytest.mark.usefixtures("no_leftovers")
 def test_json_summary_at_the_time_limit(tmp_path: Path) -> None:
     p = sitl("--out", str(tmp_path), "--time-limit", "30", "--json", "-q")
-    out, err = p.communicate(timeout=120)
-    assert p.returncode == 1, err  # not completed: a failure, with its report
-    summary = json.loads(out)
+    try:
+        p.popen.wait(timeout=120)
+    finally:
+        code = p.stop()
+    assert code == 1, p.stderr[-3000:]  # not completed: a failure, with its report
+    summary = json.loads(p.stdout())
     assert summary["outcome"] == "time_limit" and "timeline_ms" not in summary
     assert set(summary["uavs"]["1"]) >= {"initial_task", "final_task", "fault", "level", "note"}
     assert (tmp_path / "mission_uav1.plan").is_file()

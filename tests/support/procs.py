@@ -110,21 +110,31 @@ class Proc:
                 break
         return got
 
-    def wait_stderr(self, text: str, timeout_s: float) -> str:
-        """The first stderr line containing `text`, waited for until `timeout_s`."""
+    def wait_stderr(self, match: str | Callable[[str], bool], timeout_s: float) -> str:
+        """The first stderr line containing `match` (or for which it is true),
+        waited for until `timeout_s`."""
+        found = (lambda line: match in line) if isinstance(match, str) else match
         deadline = time.monotonic() + timeout_s
         seen = 0
         with self._err_changed:
             while True:
                 for line in self.err_lines[seen:]:
-                    if text in line:
+                    if found(line):
                         return line
                 seen = len(self.err_lines)
                 left = deadline - time.monotonic()
                 if left <= 0 or self._err_done:
-                    raise ProcTimeout(f"{text!r} not on stderr within {timeout_s:.0f} s:\n"
+                    raise ProcTimeout(f"{match!r} not on stderr within {timeout_s:.0f} s:\n"
                                       f"{''.join(self.err_lines)[-3000:]}")
                 self._err_changed.wait(left)
+
+    def stdout(self) -> str:
+        """All of stdout, once the process has ended (after `stop`)."""
+        assert self.popen.poll() is not None and not self._threads[0].is_alive()
+        while (line := self._out.get_nowait()) is not None:
+            self.out_lines.append(line)
+        self._out.put(None)
+        return "".join(self.out_lines)
 
     def stop(self, sig: int = signal.SIGTERM, grace_s: float = 30.0, *,
              signal_it: bool = True) -> int:
