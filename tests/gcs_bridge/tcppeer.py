@@ -25,8 +25,13 @@ class TcpVehicle:
         self._thread.start()
 
     def _run(self) -> None:
-        ready, _, _ = select.select([self.server], [], [], 10)
-        if not ready:
+        deadline = time.monotonic() + 10
+        while not self._stop.is_set() and time.monotonic() < deadline:
+            # short waits, so close() ends this thread at once, client or not
+            ready, _, _ = select.select([self.server], [], [], 0.05)
+            if ready:
+                break
+        else:
             return
         conn, _ = self.server.accept()
         t0 = time.monotonic()
@@ -55,5 +60,5 @@ class TcpVehicle:
 
     def close(self) -> None:
         self._stop.set()
-        self._thread.join(2)
+        self._thread.join(10)
         self.server.close()

@@ -8,13 +8,19 @@ from mavsdk_peer import start
 from gcs_bridge.mavlink.link import MavlinkAdapter
 from gcs_bridge.mavlink.mission import MissionItem
 
-pytestmark = [pytest.mark.network, pytest.mark.timeout(90)]
+pytestmark = [
+    pytest.mark.network, pytest.mark.timeout(90), pytest.mark.usefixtures("no_leftovers"),
+]
 
 
 def test_upload_download_clear_against_mavsdk() -> None:
-    adapter = MavlinkAdapter("udpin:127.0.0.1:0")
-    port = adapter.conn.port.getsockname()[1]
-    proc, events = start(port)
+    adapter = MavlinkAdapter("udpin:127.0.0.1:0")  # bound here, port from the OS
+    try:
+        port = adapter.conn.port.getsockname()[1]
+        proc, events = start(port)
+    except BaseException:
+        adapter.close()
+        raise
     try:
         sysid = adapter.wait_heartbeat(20)
         adapter.attach(sysid)

@@ -9,7 +9,9 @@ from tcppeer import TcpVehicle
 from gcs_bridge.mavlink.files import waypoints_to_items
 from gcs_bridge.mavlink.link import MavlinkAdapter, normalize_url
 
-pytestmark = [pytest.mark.network, pytest.mark.timeout(60)]
+pytestmark = [
+    pytest.mark.network, pytest.mark.timeout(60), pytest.mark.usefixtures("no_leftovers"),
+]
 ORIGIN = (47.397742, 8.545594, 488.0)
 ITEMS = waypoints_to_items([(3.0 * i, 1.0 * i) for i in range(9)], ORIGIN, 10.0)
 
@@ -23,33 +25,37 @@ def test_normalize_url() -> None:
 
 def test_tcp() -> None:
     vehicle = TcpVehicle()
-    adapter = MavlinkAdapter(f"tcp:127.0.0.1:{vehicle.port}")
     try:
-        adapter.attach(adapter.wait_heartbeat(10, system_id=1))
-        out = adapter.upload(ITEMS, verify=True)
-        assert out.ok and out.verified, out.error
+        adapter = MavlinkAdapter(f"tcp:127.0.0.1:{vehicle.port}")
+        try:
+            adapter.attach(adapter.wait_heartbeat(10, system_id=1))
+            out = adapter.upload(ITEMS, verify=True)
+            assert out.ok and out.verified, out.error
+        finally:
+            adapter.close()
     finally:
-        adapter.close()
         vehicle.close()
 
 
 def test_udpout_to_the_vehicles_own_port() -> None:
     import socket
 
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    unused = int(s.getsockname()[1])  # the vehicle's default GCS port: nobody listens there
-    s.close()
-    proc, infos = start_mock(unused - 1, [1], duration_s=40)
-    ((_, vehicle_port),) = infos
-    adapter = MavlinkAdapter(f"udpout:127.0.0.1:{vehicle_port}")
-    try:
-        adapter.attach(adapter.wait_heartbeat(20, system_id=1))
-        out = adapter.upload(ITEMS, verify=True)
-        assert out.ok and out.verified, out.error
-    finally:
-        stop(proc)
-        adapter.close()
+    # The vehicle's default GCS port: held bound here and never read, so its
+    # telemetry goes nowhere useful and no other process can take the port.
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as unread:
+        unread.bind(("127.0.0.1", 0))
+        proc, infos = start_mock(int(unread.getsockname()[1]) - 1, [1], duration_s=40)
+        try:
+            ((_, vehicle_port),) = infos
+            adapter = MavlinkAdapter(f"udpout:127.0.0.1:{vehicle_port}")
+            try:
+                adapter.attach(adapter.wait_heartbeat(20, system_id=1))
+                out = adapter.upload(ITEMS, verify=True)
+                assert out.ok and out.verified, out.error
+            finally:
+                adapter.close()
+        finally:
+            stop(proc)
 
 
 def test_waiting_for_a_silent_vehicle_sleeps_instead_of_spinning(monkeypatch: object) -> None:
