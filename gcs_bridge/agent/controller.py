@@ -71,6 +71,10 @@ from planners.pipeline import Estimator
 log = logging.getLogger(__name__)
 
 REACHED_M = 5.0  # at the last waypoint (mission acceptance radius is smaller)
+# An acknowledged start counts once a heartbeat shows the vehicle armed: an
+# autopilot may accept the commands and still not fly (PX4 disarms again when
+# it does not take off, COM_DISARM_PRFLT). Several heartbeat periods.
+START_CONFIRM_S = 5.0
 # Streams the bridge never reads: asked off at link-up, as MAVSDK asks for the
 # rates it needs. LOCAL_POSITION_NED duplicates GLOBAL_POSITION_INT and was a
 # third of what a bridge parsed (pymavlink parsing dominates a bridge's CPU).
@@ -215,6 +219,7 @@ class VehicleController:
         self._old: tuple[tuple[Point, ...], int] = ((), -1)  # restored when a new upload fails
         self._waiting: deque[Action] = deque()  # allocations that came while busy
         self._pending: list[MissionItem] | None = None  # to upload once the vehicle holds
+        self._start_acked: float | None = None  # initial start acknowledged, not yet armed
         self._motion = Motion()
         self._lead_m = config.cruise_speed_mps * (scenario.params.t_d_s + scenario.params.delta_s)
         self._seen: tuple[object, bool] = (None, False)  # telemetry snapshot, link lost
@@ -244,6 +249,7 @@ class VehicleController:
         the link is up: a vehicle never heard is not in the swarm).
         """
         self._outcomes(now)
+        self._confirm_start(now)
         s = self.session
         if s.telemetry is not self._seen[0] or s.link_lost != self._seen[1]:
             self._seen = (s.telemetry, s.link_lost)
@@ -383,15 +389,32 @@ class VehicleController:
                     self._keep_old()
             elif self.phase in (Flight.START, Flight.RESTART):
                 restart = self.phase is Flight.RESTART
-                if res.ok:
+                if res.ok and not restart:
+                    self._start_acked = now  # flying once a heartbeat says armed
+                elif res.ok:
                     self._go(Input.STARTED)
-                    self._event(Flying(at=now) if restart else Started(at=now))
+                    self._event(Flying(at=now))
                 else:
                     self._event(CommandFailed(at=now, error=str(res.error)))
                     if restart and not self.dialect.atomic_upload:
                         self._abandon(now)  # holding where it was told to, flying nothing
                     else:
                         self._go(Input.NOT_STARTED)
+
+    def _confirm_start(self, now: float) -> None:
+        """The initial start, acknowledged, counts when the vehicle reports itself armed."""
+        if self.phase is not Flight.START or self._start_acked is None:
+            return
+        if self.session.telemetry.armed:
+            self._start_acked = None
+            self._go(Input.STARTED)
+            self._event(Started(at=now))
+        elif now - self._start_acked > START_CONFIRM_S:
+            self._start_acked = None
+            self._event(CommandFailed(
+                at=now, error=f"start acknowledged, but the vehicle is not armed "
+                f"{START_CONFIRM_S:g} s later"))
+            self._go(Input.NOT_STARTED)
 
     # -- missions ---------------------------------------------------------------------------
 

@@ -34,13 +34,14 @@ from gcs_bridge.mavlink.link import MavlinkAdapter
 from gcs_bridge.mavlink.mission import MissionItem
 from gcs_bridge.sitl.ports import free_udp_base
 from gcs_bridge.sitl.relay import RelayThread
+from sitl_mock.core import Autopilot
 
 log = logging.getLogger(__name__)
 ORIGIN = (47.397742, 8.545594, 488.0)
 
 
 def _serve(base_port: int, duration_s: float, q: Any,
-           autopilot: str = "px4") -> None:  # pragma: no cover - child
+           autopilot: Autopilot = "px4") -> None:  # pragma: no cover - child
     import asyncio
 
     from sitl_mock.adapter import Fleet
@@ -65,7 +66,7 @@ def _mission(n: int, k: int) -> list[MissionItem]:
 
 
 def _session(base: int, n_items: int, reps: int, seed: int, lossy: float,
-             autopilot: str = "px4") -> dict[str, Any]:
+             autopilot: Autopilot = "px4") -> dict[str, Any]:
     """One mock process with vehicles 1 (ours) and 2 (MAVSDK) sending to base + 1, base + 2."""
     from mavsdk import ComponentType, Configuration, Mavsdk
     from mavsdk.plugins import mission_raw

@@ -24,6 +24,7 @@ from gcs_bridge.events import (
     Exited,
     Ignored,
     MissionAcked,
+    Started,
     UploadFailed,
 )
 from gcs_bridge.mavlink.codec import Codec, mavlink2
@@ -270,6 +271,22 @@ def test_an_unacknowledged_start_fails_the_flight_on_the_ground() -> None:
     f = start_refused(F.START)
     assert phase(f) is F.FAILED  # never treated as flying
     assert f.of(1, CommandFailed)
+
+
+def test_a_start_acknowledged_without_arming_fails_the_flight_on_the_ground() -> None:
+    """An autopilot that accepts the arm command and stays disarmed: its heartbeat
+    decides, so the flight fails on the ground after the confirmation window."""
+    f, _, _ = reach(F.UPLOAD)
+    vehicle = f.vehicles[1]
+    vehicle._handlers[mavlink2.MAV_CMD_COMPONENT_ARM_DISARM] = lambda _p, _e: 0  # ACCEPTED
+    f.run_until(lambda: phase(f) is F.START, limit_s=60)
+    f.run_until(lambda: bool(f.of(1, CommandFailed)) or phase(f) is not F.START, limit_s=60)
+    assert phase(f) is F.FAILED and not f.of(1, Started)
+    (failed,) = f.of(1, CommandFailed)
+    assert "not armed 5 s later" in failed.error  # type: ignore[attr-defined]
+    (acked,) = f.of(1, MissionAcked)
+    assert failed.at - acked.at >= 5.0
+    assert not vehicle.state.armed
 
 
 def test_an_unacknowledged_restart_is_reported_and_the_new_mission_flies() -> None:
