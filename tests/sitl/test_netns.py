@@ -12,7 +12,6 @@ import multiprocessing as mp
 import os
 import signal
 import socket
-import subprocess
 import sys
 import time
 from pathlib import Path
@@ -24,10 +23,12 @@ from gcs_bridge.sitl import netns as ns
 from gcs_bridge.sitl.runner import closed_loop
 from planners.scenario import config_path, load_scenario
 from tests.sitl.test_closed_loop import check_common
+from tests.support.procs import Proc, stop_all
 
 pytestmark = [
     pytest.mark.network,
     pytest.mark.timeout(240),
+    pytest.mark.usefixtures("no_leftovers"),
     pytest.mark.skipif(ns.unsupported() is not None, reason=str(ns.unsupported())),
 ]
 ROOT = Path(__file__).resolve().parents[2]
@@ -183,37 +184,23 @@ def test_vehicles_started_before_the_bridges(tmp_path: Path) -> None:
 @pytest.mark.slow
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_namespaces_removed_when_the_run_is_stopped(tmp_path: Path, sig: int) -> None:
-    p = subprocess.Popen(
-        [sys.executable, "-m", "gcs_bridge.cli", "sitl", "--netns", "--out", str(tmp_path)],
-        cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-    )
-    prefix = f"uavr{p.pid}-"
+    p = Proc.cli("sitl", "--netns", "--out", str(tmp_path))  # both pipes read from the start
+    prefix = f"uavr{p.popen.pid}-"
     try:
-        assert p.stderr is not None
         # the first progress line: the vehicles and every bridge are up
-        for line in p.stderr:
-            if line.startswith("t="):
-                break
+        p.wait_stderr(lambda line: line.startswith("t="), 120)
         assert len(ns.existing(prefix)) == 9  # switch, vehicles, seven bridge hosts
-        p.send_signal(sig)
-        p.stderr.read()  # to the end: a full pipe must not block the run's exit
-        assert p.wait(timeout=60) == 130  # interrupted, the report written
     finally:
-        if p.poll() is None:
-            p.kill()
-            p.wait(10)
-        if p.stderr is not None:
-            p.stderr.close()
+        code = p.stop(sig, grace_s=60)  # killed if it has not exited by then
+    assert code == 130 and not p.killed, p.stderr[-3000:]  # interrupted, the report written
     assert ns.existing(prefix) == []
     assert (tmp_path / "report.json").is_file()  # the partial report, as without --netns
 
 
-def _in(host: ns.Host, *args: str) -> subprocess.Popen[str]:
+def _in(host: ns.Host, *args: str) -> Proc:
     """`uav-replan ARGS` on `host`, as a companion computer would run it."""
-    return subprocess.Popen(
-        ["ip", "netns", "exec", host.netns, sys.executable, "-m", "gcs_bridge.cli", *args],
-        cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True,
-    )
+    return Proc(["ip", "netns", "exec", host.netns, sys.executable, "-m", "gcs_bridge.cli",
+                 *args])
 
 
 @pytest.mark.slow
@@ -225,10 +212,11 @@ def test_the_deployment_commands_on_two_hosts() -> None:
 
     scenario = str(config_path("paper_4_2_2.yaml"))
     topo = ns.create(2)
-    procs: list[subprocess.Popen[str]] = []
+    procs: list[Proc] = []
+    codes: list[int] = []
     try:
         (a, b), veh = topo.bridges, topo.vehicles
-        port = 7447
+        port = 7447  # the hosts' own addresses, in namespaces this test made: nobody else's
         for k, host in enumerate((a, b), start=1):
             zenoh = ["--zenoh-listen", f"tcp/{host.address}:{port}"]
             if k == 2:
@@ -238,15 +226,16 @@ def test_the_deployment_commands_on_two_hosts() -> None:
                              "--swarm-key", "11" * 32, *zenoh))
         seen: dict[int, list[dict[str, Any]]] = {1: [], 2: []}
         for k, p in enumerate(procs, start=1):  # the bridges before their vehicles
-            assert p.stdout is not None
-            seen[k].append(json.loads(p.stdout.readline()))
+            line = p.line(60)
+            assert line, f"bridge {k} ended early: {p.stderr[-2000:]}"
+            seen[k].append(json.loads(line))
             assert seen[k][0]["event"] == "ready"
         procs.append(_in(veh, "mock", scenario, "--json", "--host", veh.address,
                          "--gcs", f"1={a.address}", "--gcs", f"2={b.address}"))
+        deadline = time.monotonic() + 90
         for k, p in enumerate(procs[:2], start=1):
-            assert p.stdout is not None
             while not {"started", "zenoh_links"} <= {e["event"] for e in seen[k]}:
-                line = p.stdout.readline()
+                line = p.line(deadline - time.monotonic())
                 assert line, f"bridge {k} ended early: {seen[k]}"
                 seen[k].append(json.loads(line))
         zid = {k: seen[k][0]["zid"] for k in seen}
@@ -256,13 +245,9 @@ def test_the_deployment_commands_on_two_hosts() -> None:
             own = (a, b)[k - 1].address
             assert all(local.startswith(f"tcp/{own}:") for _, local, _ in links)
     finally:
-        for p in procs:
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-        codes = [p.wait(timeout=30) for p in procs]
-        for p in procs:
-            if p.stdout is not None:
-                p.stdout.close()
-        ns.remove(topo)
-    assert codes == [0, 0, 0]
+        try:
+            codes = stop_all(procs)  # SIGTERM to all, then each killed after 30 s
+        finally:
+            ns.remove(topo)
+    assert codes == [0, 0, 0], [p.stderr[-2000:] for p in procs]
     assert ours() == []
