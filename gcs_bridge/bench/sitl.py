@@ -7,13 +7,23 @@ agents replanned on. Latencies are wall time and include the emulated radio
 delay (sitl.radio_delay_s per hop, 10 ms by default). The last ACK is the
 vehicle's MISSION_ACK of the last new mission, or the COMMAND_ACK of the last
 RTL, that the injected faults caused.
+
+`load` busy processes (each spins one Python loop) run beside every closed
+loop, started before the first run and stopped after the last: this is how
+"one competing busy core" is measured. The table reports how much CPU they
+got (their CPU seconds over the wall time they ran), so a load that did not
+compete shows.
 """
 
 from __future__ import annotations
 
+import multiprocessing as mp
+import queue
 import statistics
 import tempfile
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -38,54 +48,116 @@ def _one(name: str) -> tuple[dict[str, Any], float]:
         return report, 1000 * (time.perf_counter() - t0)
 
 
+def _spin(stop: Any, out: Any) -> None:  # pragma: no cover - child
+    """A busy process: one core's worth of competing work until `stop`."""
+    n = 0
+    while not stop.value:
+        n += 1
+    out.put(time.process_time())
+
+
+@contextmanager
+def busy(n: int) -> Iterator[dict[str, Any]]:
+    """`n` busy processes (spawned) while the block runs; the dict gets their CPU use."""
+    report: dict[str, Any] = {"busy_processes": n}
+    if n == 0:
+        yield report
+        return
+    ctx = mp.get_context("spawn")
+    stop, out = ctx.Value("b", 0, lock=False), ctx.Queue()
+    procs = [ctx.Process(target=_spin, args=(stop, out), name=f"busy{k}", daemon=True)
+             for k in range(n)]
+    t0 = time.perf_counter()
+    try:
+        for p in procs:
+            p.start()
+        yield report
+    finally:
+        stop.value = 1
+        cpu: list[float] = []
+        for p in procs:  # read before joining: a child exits once its queue is flushed
+            if p.pid is None:
+                continue  # never started
+            try:
+                cpu.append(out.get(timeout=10))
+            except queue.Empty:
+                break
+        for p in procs:
+            if p.pid is None:
+                continue
+            p.join(10)
+            if p.is_alive():
+                p.kill()
+                p.join(5)
+        wall = time.perf_counter() - t0
+        out.close()
+        report["cpu_s"] = [round(c, 1) for c in cpu]
+        report["wall_s"] = round(wall, 1)
+        # the share of one core each busy process got while the benchmark ran
+        report["core_share"] = [round(c / wall, 2) for c in cpu] if wall > 0 else []
+
+
 def _median(values: list[float | None]) -> float | None:
     known = [v for v in values if v is not None]
     return round(statistics.median(known), 1) if known else None
 
 
-def run(quick: bool, seed: int) -> dict[str, Any]:
-    names = ["paper_4_2_1.yaml", "paper_4_2_2.yaml"] + ([] if quick else ["fleet_100.yaml"])
-    rows = []
-    for name in names:
-        runs = [_one(name) for _ in range(1 if quick else REPEATS)]
-        reports = [r for r, _ in runs]
-        acks = [r["replan_latency_ms"] for r in reports]
-        known = [a for a in acks if a is not None]
-        planner_ms = _median([p for _, p in runs]) or 0.0
-        ack = _median(acks)
-        ref = [r["reference"] for r in reports]
-        rows.append(
-            {
-                "scenario": reports[0]["scenario"],
-                "uavs": len(reports[0]["uavs"]),
-                "runs": len(runs),
-                "completed": sum(1 for r in reports if r["outcome"] == "completed"),
-                "detected_ms": _median([r["timings_ms"].get("detected") for r in reports]),
-                "allocation_agreed_ms": _median(
-                    [r["timings_ms"].get("allocation_agreed") for r in reports]
-                ),
-                "last_ack_ms": ack,
-                "last_ack_range_ms": [min(known), max(known)] if known else None,
-                "planner_alone_ms": round(planner_ms, 2),
-                "ack_over_planner": round(ack / planner_ms, 1) if ack and planner_ms else None,
-                # runs in which every subsystem and the assignment equal `plan`'s
-                "runs_equal_to_plan": sum(
-                    1
-                    for x in ref
-                    if x.get("match") and x.get("subsystems_equal") == x.get("subsystems_total")
-                ),
-            }
-        )
-    return {"seed": seed, "rows": rows}
+def run(quick: bool, seed: int, load: int = 0, runs: int | None = None,
+        scenarios: list[str] | None = None) -> dict[str, Any]:
+    """`runs` closed loops per scenario (default 1 quick, else REPEATS) with `load`
+    busy processes beside them; `scenarios` (file names in config/) replaces the
+    default set (the paper's two cases and, unless quick, fleet_100)."""
+    names = scenarios or (["paper_4_2_1.yaml", "paper_4_2_2.yaml"]
+                          + ([] if quick else ["fleet_100.yaml"]))
+    repeats = runs or (1 if quick else REPEATS)
+    with busy(load) as load_report:
+        rows = [_row(name, repeats) for name in names]
+    return {"seed": seed, "load": load_report, "rows": rows}
+
+
+def _row(name: str, repeats: int) -> dict[str, Any]:
+    runs = [_one(name) for _ in range(repeats)]
+    reports = [r for r, _ in runs]
+    acks = [r["replan_latency_ms"] for r in reports]
+    known = [a for a in acks if a is not None]
+    planner_ms = _median([p for _, p in runs]) or 0.0
+    ack = _median(acks)
+    ref = [r["reference"] for r in reports]
+    return {
+        "scenario": reports[0]["scenario"],
+        "uavs": len(reports[0]["uavs"]),
+        "runs": len(runs),
+        "completed": sum(1 for r in reports if r["outcome"] == "completed"),
+        "detected_ms": _median([r["timings_ms"].get("detected") for r in reports]),
+        "allocation_agreed_ms": _median(
+            [r["timings_ms"].get("allocation_agreed") for r in reports]
+        ),
+        "last_ack_ms": ack,
+        "last_ack_range_ms": [min(known), max(known)] if known else None,
+        "planner_alone_ms": round(planner_ms, 2),
+        "ack_over_planner": round(ack / planner_ms, 1) if ack and planner_ms else None,
+        # runs in which every subsystem and the assignment equal `plan`'s
+        "runs_equal_to_plan": sum(
+            1
+            for x in ref
+            if x.get("match") and x.get("subsystems_equal") == x.get("subsystems_total")
+        ),
+    }
 
 
 def format_table(result: dict[str, Any]) -> str:
     def ms(v: float | None) -> str:
         return "-" if v is None else f"{v:.0f}"
 
+    load = result.get("load", {"busy_processes": 0})
+    beside = "no other load"
+    if load["busy_processes"]:
+        shares = ", ".join(f"{x:.2f}" for x in load.get("core_share", []))
+        beside = (f"{load['busy_processes']} busy process(es) beside the loop, "
+                  f"core share {shares or '-'}")
     lines = [
         "sitl: wall ms after the fault's injection, median of the runs "
-        "(includes the emulated radio delay)",
+        f"(includes the emulated radio delay); {beside}",
         f"{'scenario':<12} {'UAVs':>4} {'runs':>4} {'detect':>6} {'agreed':>6} "
         f"{'last ACK':>8} {'range':>11} {'planner':>8} {'ACK/plan':>8}  = plan",
     ]

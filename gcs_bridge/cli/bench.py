@@ -42,10 +42,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="seed of the instance generator (default %(default)s)",
     )
     parser.add_argument("--json", action="store_true", help="print JSON instead of tables")
+    sitl = parser.add_argument_group("sitl only")
+    sitl.add_argument(
+        "--load", type=count(0, 64), default=0, metavar="N",
+        help="run N busy processes (one spinning core each) beside the closed loops, and "
+        "report how much CPU they got (default %(default)s)",
+    )
+    sitl.add_argument(
+        "--runs", type=count(1, 1000), default=None, metavar="N",
+        help="closed loops per scenario (default 3; 1 with --quick)",
+    )
+    sitl.add_argument(
+        "--scenario", action="append", default=None, metavar="NAME",
+        help="a scenario file of config/ to run instead of the default set "
+        "(paper_4_2_1.yaml, paper_4_2_2.yaml and, unless --quick, fleet_100.yaml); repeatable",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     names = list(BENCHES) if args.which == "all" else [args.which]
+    sitl_opts = {"load": args.load, "runs": args.runs, "scenarios": args.scenario}
+    given = [o for o, v in (("--load", args.load), ("--runs", args.runs),
+                            ("--scenario", args.scenario)) if v]
+    if given and args.which != "sitl":
+        print(f"uav-replan bench: error: {', '.join(given)} applies to the sitl benchmark only",
+              file=sys.stderr)
+        return 2
     results: dict[str, object] = {}
     for name in names:
         mod = importlib.import_module(BENCHES[name])
@@ -56,7 +78,8 @@ def run(args: argparse.Namespace) -> int:
         )
         t0 = time.perf_counter()
         try:
-            res = mod.run(quick=args.quick, seed=args.seed)
+            extra = sitl_opts if name == "sitl" else {}
+            res = mod.run(quick=args.quick, seed=args.seed, **extra)
         except ModuleNotFoundError as exc:  # an optional dependency (MAVSDK for upload)
             print(f"bench {name}: needs {exc.name}: pip install '.[bench]'", file=sys.stderr)
             if args.which != "all":

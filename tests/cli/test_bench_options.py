@@ -1,0 +1,50 @@
+"""`uav-replan bench sitl --load N`: the competing load is real and reported; the
+sitl-only options are refused elsewhere with one line."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import time
+
+import pytest
+
+from gcs_bridge.bench.sitl import busy, format_table
+from gcs_bridge.cli import main
+
+
+def test_busy_processes_use_cpu_and_are_gone_afterwards() -> None:
+    with busy(2) as report:
+        end = time.monotonic() + 1.0
+        while time.monotonic() < end:  # let them run; this process waits, they spin
+            time.sleep(0.05)
+        assert len(mp.active_children()) == 2
+    assert report["busy_processes"] == 2
+    assert len(report["cpu_s"]) == 2 and all(c > 0 for c in report["cpu_s"])
+    assert len(report["core_share"]) == 2
+    assert mp.active_children() == []
+
+
+def test_no_load_starts_nothing() -> None:
+    with busy(0) as report:
+        assert mp.active_children() == []
+    assert report == {"busy_processes": 0}
+
+
+def test_the_table_says_what_ran_beside_the_loop() -> None:
+    row = {"scenario": "s", "uavs": 7, "runs": 1, "completed": 1, "detected_ms": 3.0,
+           "allocation_agreed_ms": 300.0, "last_ack_ms": 400.0, "last_ack_range_ms": [400, 400],
+           "planner_alone_ms": 6.0, "ack_over_planner": 66.7, "runs_equal_to_plan": 1}
+    loaded = {"busy_processes": 1, "core_share": [0.93], "cpu_s": [9.3], "wall_s": 10.0}
+    assert "1 busy process(es) beside the loop, core share 0.93" in format_table(
+        {"seed": 1, "load": loaded, "rows": [row]})
+    assert "no other load" in format_table({"seed": 1, "load": {"busy_processes": 0},
+                                            "rows": [row]})
+
+
+@pytest.mark.parametrize("argv", [["upload", "--load", "1"], ["paths", "--runs", "2"],
+                                  ["mesh", "--scenario", "fleet_100.yaml"]])
+def test_sitl_options_elsewhere_are_one_line(argv: list[str],
+                                             capsys: pytest.CaptureFixture[str]) -> None:
+    assert main(["bench", *argv]) == 2
+    err = capsys.readouterr().err
+    assert err.endswith("applies to the sitl benchmark only\n") and err.count("\n") == 1
