@@ -149,7 +149,7 @@ async def _many_in_one_session(n: int) -> None:
         # An outsider on the same key: garbage and a frame signed with another key,
         # put once the session's subscriber is known to it (not after a sleep).
         with zenoh.open(ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",)).to_zenoh()) as rogue:
-            pub = rogue.declare_publisher(mesh.key)
+            pub: Any = rogue.declare_publisher(mesh.key)  # matching_status: an object
             try:
                 await until(lambda: pub.matching_status.matching, 10, "the rogue sees a subscriber")
                 forged = GossipCore(

@@ -132,7 +132,7 @@ def started_processes(mark: str) -> set[int]:
 
 def _inodes(pid: int) -> set[int]:
     fd = PROC / str(pid) / "fd"
-    out = set()
+    out: set[int] = set()
     try:
         entries = list(fd.iterdir())
     except OSError:
