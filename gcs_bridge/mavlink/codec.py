@@ -8,6 +8,7 @@ adapter (``link``) and tests pack and parse bytes, through :class:`Codec`.
 from __future__ import annotations
 
 import functools
+import sys
 from collections.abc import Callable
 from typing import Any
 
@@ -92,15 +93,64 @@ class Codec:
         return data
 
     def decode(self, data: bytes) -> list[MavMessage]:
-        parsed = self.mav.parse_buffer(data) or []
-        good = accepted(parsed)
-        self.dropped += len(parsed) - len(good)
-        if not parsed and data:
-            self.dropped += 1  # nothing recognisable at all
+        good, dropped = decode_datagram(self.mav, data)
+        self.dropped += dropped
         return good
 
 
 MAVLINK2_MAGIC = 0xFD
+_SIGNED = 0x01  # MAVLINK_IFLAG_SIGNED
+_FRAME_OVERHEAD = 12  # header 10 + checksum 2
+_SIGNATURE_LEN = 13
+
+
+def whole_frames(data: bytes) -> list[bytes] | None:
+    """The MAVLink 2 frames of `data` when it is exactly whole MAVLink 2 frames (a
+    UDP datagram from an autopilot), else None (MAVLink 1, garbage, a split frame)."""
+    frames: list[bytes] = []
+    i, n = 0, len(data)
+    while i < n:
+        if data[i] != MAVLINK2_MAGIC or i + 3 > n:
+            return None
+        end = i + _FRAME_OVERHEAD + data[i + 1] + (_SIGNATURE_LEN if data[i + 2] & _SIGNED else 0)
+        if end > n:
+            return None
+        frames.append(data[i:end])
+        i = end
+    return frames
+
+
+def decode_datagram(mav: Any, data: bytes) -> tuple[list[MavMessage], int]:
+    """Accepted messages of one datagram (see `accepted`) and how many were dropped.
+
+    Whole MAVLink 2 frames go straight to `mav.decode`, which checks the CRC and
+    the signature as `parse_buffer` would: the byte-by-byte parser is about 40 %
+    of the decoding time and is needed only for streams and broken input, which
+    still take it (also while the parser holds a partial frame).
+    """
+    frames = whole_frames(data) if mav.buf_len() == 0 else None
+    if frames is None:
+        parsed = mav.parse_buffer(data) or []
+        good = accepted(parsed)
+        dropped = len(parsed) - len(good) + (1 if data and not parsed else 0)
+        return good, dropped
+    good, dropped = [], 0
+    # The dialect module of this codec (mavutil picks its own): its MAVError.
+    bad_frame = sys.modules[type(mav).__module__].MAVError
+    mav.total_bytes_received += len(data)
+    for frame in frames:
+        if frame[2] & ~_SIGNED:  # an incompat flag this codec does not know
+            dropped += 1
+            continue
+        try:
+            m = mav.decode(bytearray(frame))
+        except bad_frame:  # bad checksum or length, refused signature
+            mav.total_receive_errors += 1
+            dropped += 1
+            continue
+        mav.total_packets_received += 1
+        good.append(m)
+    return good, dropped
 
 
 def accepted(messages: list[MavMessage]) -> list[MavMessage]:

@@ -29,7 +29,7 @@ from gcs_bridge.mavlink.codec import (
     GCS_COMPONENT_ID,
     GCS_SYSTEM_ID,
     MavMessage,
-    accepted,
+    decode_datagram,
     mavlink2,
     msg,
     setup_signing,
@@ -144,6 +144,9 @@ class VehicleSession:
         return min(t for t in timers if t is not None)
 
 
+READ_BOUND = 1000  # datagrams per read, so a flood cannot starve the timers
+
+
 def normalize_url(url: str) -> str:
     """Accept MAVSDK-style ``udpin://host:port`` as well as pymavlink's ``udpin:host:port``."""
     for scheme in ("udpin", "udpout", "udp", "tcpin", "tcp", "serial"):
@@ -182,6 +185,12 @@ class MavlinkAdapter:
         except Exception as exc:  # pymavlink raises bare Exceptions and OSErrors
             raise LinkError(f"cannot open {url!r}: {exc}") from exc
         self.conn.mav.robust_parsing = True
+        # pymavlink's UDP wrappers cost about as much per datagram as decoding it
+        # (a clock read and a client-table update on each one): a UDP link without
+        # a client timeout is read and written here, with mavudp's semantics.
+        self._udp: Any = (
+            self.conn if isinstance(self.conn, mavutil.mavudp) and self.conn.timeout <= 0 else None
+        )
         if signing_key is not None:
             setup_signing(
                 self.conn.mav, signing_key, timestamp=signing_timestamp_from_unix(time.time())
@@ -201,22 +210,61 @@ class MavlinkAdapter:
             return None
 
     def send(self, m: MavMessage) -> None:
-        try:
-            self.conn.mav.send(m)
-        except OSError as exc:
-            log.debug("send failed on %s: %s", self.url, exc)  # udpin before first packet
+        udp = self._udp
+        if udp is None or not udp.udp_server:
+            try:
+                self.conn.mav.send(m)
+            except OSError as exc:
+                log.debug("send failed on %s: %s", self.url, exc)  # udpin before first packet
+            return
+        # What MAVLink.send and mavudp.write do for a udpin link: every address heard
+        # from gets the frame (none yet: nowhere to send).
+        mav = self.conn.mav
+        buf = m.pack(mav)
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(buf)
+        for addr in udp.clients:
+            try:
+                udp.port.sendto(buf, addr)
+            except OSError as exc:
+                log.debug("send failed on %s: %s", self.url, exc)
 
-    def receive_all(self) -> list[MavMessage]:
-        out: list[MavMessage] = []
-        for _ in range(1000):  # bound one poll so a flood cannot starve timers
+    def _recv(self) -> bytes:
+        """One datagram (or serial/TCP chunk), b"" when nothing is waiting."""
+        udp = self._udp
+        if udp is None:
             try:
                 data = self.conn.recv(4096)
             except OSError as exc:
                 log.debug("recv failed on %s: %s", self.url, exc)
-                break
+                return b""
+            return bytes(data) if data else b""
+        try:
+            data, addr = udp.port.recvfrom(65535)
+        except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+            return b""
+        except OSError as exc:
+            log.debug("recv failed on %s: %s", self.url, exc)
+            return b""
+        if udp.udp_server:
+            if addr not in udp.clients:
+                udp.clients.add(addr)
+                udp.clients_last_alive[addr] = time.time()
+        elif udp.broadcast:
+            udp.last_address = addr
+        return bytes(data)
+
+    def _decode(self, data: bytes) -> list[MavMessage]:
+        return decode_datagram(self.conn.mav, data)[0]
+
+    def receive_all(self) -> list[MavMessage]:
+        out: list[MavMessage] = []
+        for _ in range(READ_BOUND):
+            data = self._recv()
             if not data:
                 break
-            out.extend(accepted(self.conn.mav.parse_buffer(bytes(data)) or []))
+            out.extend(self._decode(data))
         return out
 
     def close(self) -> None:
@@ -241,19 +289,32 @@ class MavlinkAdapter:
         return self.session
 
     def poll(self) -> float | None:
-        """Read, feed, run timers, send. Returns the session's next deadline."""
+        """Read, feed, run timers, send. Returns the session's next deadline.
+
+        The replies to each datagram leave before the next one is read: on a
+        mission transfer the vehicle waits for exactly that reply."""
         now = self.clock()
-        for m in self.receive_all():
-            for cb in self.listeners:
-                cb(m, now)
-            if self.session is not None:
-                self.session.receive(m, now)
-        if self.session is None:
+        s = self.session
+        for _ in range(READ_BOUND):
+            data = self._recv()
+            if not data:
+                break
+            for m in self._decode(data):
+                for cb in self.listeners:
+                    cb(m, now)
+                if s is not None:
+                    s.receive(m, now)
+            if s is not None:
+                self._flush(s)
+        if s is None:
             return None
-        self.session.handle_timer(now)
-        for m in self.session.messages_to_send():
+        s.handle_timer(now)
+        self._flush(s)
+        return s.get_timer()
+
+    def _flush(self, s: VehicleSession) -> None:
+        for m in s.messages_to_send():
             self.send(m)
-        return self.session.get_timer()
 
     def _wait(self, deadline: float | None, limit: float) -> None:
         """Sleep until the socket is readable, `deadline` (absolute) or `limit` seconds."""

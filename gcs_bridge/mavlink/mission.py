@@ -56,9 +56,13 @@ MISSION_RESULT_NAMES = {
 }
 
 
+_F32 = struct.Struct("<f")
+_F32X5 = struct.Struct("<5f")
+
+
 def f32(value: float) -> float:
     """Round to IEEE float32, the on-wire type of params and z (NaN kept)."""
-    r: float = struct.unpack("<f", struct.pack("<f", value))[0]
+    r: float = _F32.unpack(_F32.pack(value))[0]
     return r
 
 
@@ -90,8 +94,13 @@ class MissionItem:
     current: bool = field(default=False, compare=False)
 
     def __post_init__(self) -> None:
-        for name in ("param1", "param2", "param3", "param4", "z"):
-            object.__setattr__(self, name, f32(float(getattr(self, name))))
+        # All five through float32 at once: this runs for every item sent or read back.
+        rounded = _F32X5.unpack(_F32X5.pack(float(self.param1), float(self.param2),
+                                            float(self.param3), float(self.param4),
+                                            float(self.z)))
+        for name, value in zip(("param1", "param2", "param3", "param4", "z"), rounded,
+                               strict=True):
+            object.__setattr__(self, name, value)
         if not (0 <= self.command <= 0xFFFF and 0 <= self.frame <= 0xFF):
             raise ValueError(f"bad command/frame {self.command}/{self.frame}")
         if not (-(2**31) <= self.x < 2**31 and -(2**31) <= self.y < 2**31):
@@ -130,24 +139,11 @@ class MissionItem:
     def to_message(
         self, seq: int, target_system: int, target_component: int, mission_type: int
     ) -> MavMessage:
-        return msg(
-            "MISSION_ITEM_INT",
-            target_system=target_system,
-            target_component=target_component,
-            seq=seq,
-            frame=self.frame,
-            command=self.command,
-            current=int(self.current),
-            autocontinue=int(self.autocontinue),
-            param1=self.param1,
-            param2=self.param2,
-            param3=self.param3,
-            param4=self.param4,
-            x=self.x,
-            y=self.y,
-            z=self.z,
-            mission_type=mission_type,
-        )
+        # The constructor directly (every field given): one per item on each upload.
+        return mavlink2.MAVLink_mission_item_int_message(
+            target_system, target_component, seq, self.frame, self.command, int(self.current),
+            int(self.autocontinue), self.param1, self.param2, self.param3, self.param4, self.x,
+            self.y, self.z, mission_type)
 
     @classmethod
     def from_message(cls, m: MavMessage) -> MissionItem:
