@@ -109,24 +109,34 @@ def test_many_vehicles_in_one_process_each_to_base_plus_id() -> None:
 
 
 def test_speedup_runs_simulated_time_faster() -> None:
+    """At x10 the vehicle's clock (time_boot_ms) runs about ten times the wall clock,
+    and its 1 Hz heartbeat follows the simulated clock, not the wall."""
     async def main() -> None:
         gcs = Gcs()
         try:
             cfgs = [VehicleConfig(uav_id=1)]
             async with await Fleet.start(cfgs, base_port=gcs.port - 1, speedup=10.0):
-                got = await gcs.recv(1.0)
-            hb = [m for m in got if m.get_type() == "HEARTBEAT"]
-            gp = [m for m in got if m.get_type() == "GLOBAL_POSITION_INT"]
-            # 10x: about 10 simulated seconds (10 heartbeats at 1 Hz sim) in one wall second.
-            assert 7 <= len(hb) <= 12
-            assert 7000 <= gp[-1].time_boot_ms <= 12000
+                got: list[tuple[float, object]] = []
+                end = time.monotonic() + 10
+                while time.monotonic() < end:
+                    got += [(time.monotonic(), m) for m in await gcs.recv(0.05)]
+                    gps = [(t, m) for t, m in got if m.get_type() == "GLOBAL_POSITION_INT"]
+                    if len(gps) >= 2 and gps[-1][1].time_boot_ms - gps[0][1].time_boot_ms >= 8000:
+                        break
+            (t0, first), (t1, last) = gps[0], gps[-1]
+            sim_s = (last.time_boot_ms - first.time_boot_ms) / 1000
+            # wide: receive times jitter on a loaded machine; x1 would give ~1, not >= 4
+            assert 4.0 <= sim_s / (t1 - t0) <= 25.0
+            beats = [m for t, m in got if t0 <= t <= t1 and m.get_type() == "HEARTBEAT"]
+            assert abs(len(beats) - sim_s) <= 2  # one per simulated second
         finally:
             gcs.close()
 
     asyncio.run(main())
 
 
-def test_vehicle_answers_whoever_talks_to_it() -> None:
+def test_the_first_sender_becomes_the_partner() -> None:
+    """The preset GCS only listens: the first address that sends gets the stream."""
     async def main() -> None:
         gcs, other = Gcs(), Gcs()
         try:

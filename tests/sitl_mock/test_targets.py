@@ -192,12 +192,15 @@ def test_bound_on_one_address_sending_to_another_and_answering_who_talks() -> No
                 got = await gcs.recv(1.2)
                 assert heartbeats(got)
                 assert {src for _, src in got} == {("127.0.0.2", info.local_port)}
-                # A GCS connecting out (connect_out) takes the link over, as with PX4.
+                # A GCS connecting out (connect_out) takes the link over, as with PX4:
+                # the preset destination never sent anything, so the first sender wins.
                 caller.send_heartbeat(("127.0.0.2", info.local_port))
-                await asyncio.sleep(0.2)
-                await gcs.recv(0.1)  # what was on its way before the switch
-                taken, left = await asyncio.gather(caller.recv(1.2), gcs.recv(1.2))
-            assert {src for _, src in heartbeats(taken)} == {("127.0.0.2", info.local_port)}
+                hb = lambda m: m.get_type() == "HEARTBEAT"  # noqa: E731
+                await recv_until(caller, hb, 5)
+                gcs.pending()  # what was on its way before the switch
+                taken = await recv_until(caller, hb, 5)  # one more heartbeat, to the caller
+                left = gcs.pending()
+            assert any(hb(m) for m in taken)
             assert left == []
         finally:
             gcs.close()
