@@ -19,6 +19,7 @@ import pytest
 from gcs_bridge.cli import COMMANDS, main
 from gcs_bridge.sitl.ports import free_udp_base
 from planners.scenario import config_path
+from tests.support.leftovers import inet_sockets
 
 ROOT = Path(__file__).resolve().parents[2]
 SCENARIO = str(config_path("paper_4_2_2.yaml"))
@@ -144,8 +145,13 @@ def cli(*args: str) -> subprocess.Popen[str]:
 def test_sigint_exits_130(argv: list[str]) -> None:
     p = cli(*argv)
     try:
-        time.sleep(4.0)  # started and waiting (for its vehicle, or for the end)
-        assert p.poll() is None, p.stderr.read() if p.stderr else ""
+        # Started and waiting (for its vehicle, or for the end) once it holds its UDP
+        # socket: the command's own code is running, past the imports.
+        deadline = time.monotonic() + 60
+        while not any(s.proto == "udp" for s in inet_sockets([p.pid])):
+            assert p.poll() is None, p.stderr.read() if p.stderr else ""
+            assert time.monotonic() < deadline, "no UDP socket within 60 s"
+            time.sleep(0.05)
         p.send_signal(signal.SIGINT)
         _, err = p.communicate(timeout=60)
     finally:

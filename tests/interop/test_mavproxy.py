@@ -187,10 +187,10 @@ class MavProxy:
     def tail(self, n: int = 4000) -> str:
         return self.text[-n:]
 
-    def status(self, message: str, since: int = 0) -> dict[str, str]:
+    def status(self, message: str, since: int = 0, timeout_s: float = 10.0) -> dict[str, str]:
         """MAVProxy's last `message` (`status MESSAGE`), its fields as printed."""
         mark = self.send(f"status {message}")
-        body = self.expect(rf"{message} \{{([^}}]*)\}}", max(since, mark)).group(1)
+        body = self.expect(rf"{message} \{{([^}}]*)\}}", max(since, mark), timeout_s).group(1)
         return dict(f.split(" : ", 1) for f in body.split(", "))
 
     def close(self) -> None:
@@ -417,8 +417,14 @@ def test_arm_throttle_arms_and_disarm_disarms(gcs: MavProxy) -> None:
 
 def test_home_position_on_request_and_mission_current_without_a_mission(gcs: MavProxy) -> None:
     mark = gcs.send("long GET_HOME_POSITION")
-    time.sleep(1.0)  # MAVProxy does not print this ACK (should_show_command_ack): read it back
-    ack = gcs.status("COMMAND_ACK", mark)
+    # MAVProxy does not print this ACK (should_show_command_ack): read it back until
+    # its last COMMAND_ACK is this one (a fixture's own commands came before).
+    deadline = time.monotonic() + 10
+    ack: dict[str, str] = {}
+    while int(ack.get("command", -1)) != 410:
+        assert time.monotonic() < deadline, gcs.tail()
+        with contextlib.suppress(AssertionError):  # nothing printed: none received yet
+            ack = gcs.status("COMMAND_ACK", mark, timeout_s=0.5)
     # PX4: handle_request_message_command(HOME_POSITION): the message, then ACCEPTED.
     assert (int(ack["command"]), int(ack["result"])) == (410, 0)
     home = gcs.expect(r"HOME_POSITION \{latitude : (-?\d+)", gcs.send("status HOME_POSITION"))

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import asyncio
-import socket
 from typing import Any
 
 import pytest
@@ -24,11 +23,6 @@ ORIGIN = (47.397742, 8.545594, 488.0)  # the mock's default origin (PX4 SITL's)
 
 pytestmark = [pytest.mark.network, pytest.mark.timeout(120)]
 
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def mission() -> list[MissionItem]:
@@ -60,10 +54,10 @@ async def arm_when_ready(action: Any, patience_s: float = 15.0) -> None:
             await asyncio.sleep(0.5)
 
 
-async def _session(port: int) -> tuple[list[int], tuple[float, float], tuple[float, float]]:
+async def _session(url: str) -> tuple[list[int], tuple[float, float], tuple[float, float]]:
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(cfg) as m:
-        await m.add_any_connection(f"udpin://127.0.0.1:{port}")
+        await m.add_any_connection(url)
         system = await m.first_autopilot(timeout_s=20)
         assert system is not None, "MAVSDK saw no autopilot"
         assert await system.get_system_id() == 1
@@ -109,13 +103,12 @@ async def _session(port: int) -> tuple[list[int], tuple[float, float], tuple[flo
 
 
 def test_mavsdk_uploads_downloads_arms_and_sees_progress() -> None:
-    port = free_udp_port()
-    # Vehicle 1 sends to base + 1 (only that port: never spray others' ports);
-    # speed-up 4 keeps the flight short.
-    proc = fleet_proc.start(["--count", "1", "--base-port", str(port - 1), "--speedup", "4",
-                             "--duration", "100"])
+    # MAVSDK connects out to the vehicle's own (OS-chosen) port and talks first, so
+    # the vehicle's link takes it as its partner; speed-up 4 keeps the flight short.
+    proc, (vehicle,) = fleet_proc.start_json(["--count", "1", "--speedup", "4",
+                                              "--no-gcs-link", "--duration", "100"])
     try:
-        seen, before, after = asyncio.run(_session(port))
+        seen, before, after = asyncio.run(_session(fleet_proc.mavsdk_out(vehicle)))
     finally:
         code = fleet_proc.stop(proc)
     assert seen == sorted(seen) and seen[-1] >= 2

@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import socket
 from pathlib import Path
 from typing import Any
 
@@ -35,11 +34,6 @@ PLAN = Path(__file__).resolve().parents[1] / "data" / "px4_plans" / \
 
 pytestmark = [pytest.mark.network, pytest.mark.timeout(120)]
 
-
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def raw_mission() -> list[Any]:
@@ -67,11 +61,11 @@ def key(i: MissionItem) -> tuple[Any, ...]:
             i.x, i.y, p(i.z), i.autocontinue, i.mission_type)
 
 
-async def _session(port: int) -> dict[str, Any]:
+async def _session(url: str) -> dict[str, Any]:
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     out: dict[str, Any] = {}
     async with Mavsdk(cfg) as m:
-        await m.add_any_connection(f"udpin://127.0.0.1:{port}")
+        await m.add_any_connection(url)
         system = await m.first_autopilot(timeout_s=20)
         assert system is not None, "MAVSDK saw no autopilot"
         mr = MissionRawAsync(system)
@@ -90,11 +84,10 @@ async def _session(port: int) -> dict[str, Any]:
 
 
 def test_mavsdk_mission_raw_round_trip_with_ardupilot_home_convention() -> None:
-    port = free_udp_port()
-    proc = fleet_proc.start(["--count", "1", "--autopilot", "ardupilot",
-                             "--base-port", str(port - 1), "--duration", "100"])
+    proc, (vehicle,) = fleet_proc.start_json(["--count", "1", "--autopilot", "ardupilot",
+                                              "--no-gcs-link", "--duration", "100"])
     try:
-        got = asyncio.run(_session(port))
+        got = asyncio.run(_session(fleet_proc.mavsdk_out(vehicle)))
     finally:
         code = fleet_proc.stop(proc)
     lat, lon = local_to_geodetic(0, 0, ORIGIN)

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import asyncio
 import math
-import socket
 from pathlib import Path
 from typing import Any
 
@@ -32,11 +31,6 @@ PLAN_FILES = ("multicopter_mission_geofence_avoid.plan",
 pytestmark = [pytest.mark.network, pytest.mark.timeout(120)]
 
 
-def free_udp_port() -> int:
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
 
 def ours(i: Any) -> MissionItem:
     return MissionItem(i.seq, i.frame, i.command, i.param1, i.param2, i.param3, i.param4,
@@ -51,11 +45,11 @@ def key(i: MissionItem) -> tuple[Any, ...]:
             i.x, i.y, p(i.z), i.autocontinue, i.mission_type)
 
 
-async def _round_trips(port: int) -> dict[str, dict[str, tuple[list[Any], list[Any]]]]:
+async def _round_trips(url: str) -> dict[str, dict[str, tuple[list[Any], list[Any]]]]:
     cfg = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     out: dict[str, dict[str, tuple[list[Any], list[Any]]]] = {}
     async with Mavsdk(cfg) as m:
-        await m.add_any_connection(f"udpin://127.0.0.1:{port}")
+        await m.add_any_connection(url)
         system = await m.first_autopilot(timeout_s=20)
         assert system is not None, "MAVSDK saw no autopilot"
         mr = MissionRawAsync(system)
@@ -74,10 +68,10 @@ async def _round_trips(port: int) -> dict[str, dict[str, tuple[list[Any], list[A
 
 
 def test_px4_test_plans_round_trip_through_mavsdk() -> None:
-    port = free_udp_port()
-    proc = fleet_proc.start(["--count", "1", "--base-port", str(port - 1), "--duration", "90"])
+    proc, (vehicle,) = fleet_proc.start_json(["--count", "1", "--no-gcs-link",
+                                              "--duration", "90"])
     try:
-        results = asyncio.run(_round_trips(port))
+        results = asyncio.run(_round_trips(fleet_proc.mavsdk_out(vehicle)))
     finally:
         code = fleet_proc.stop(proc)
     assert set(results) == set(PLAN_FILES)
