@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import signal
+import sys
 from dataclasses import replace
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from gcs_bridge.cli.common import (
     EXIT_FAILED,
@@ -26,9 +29,13 @@ from gcs_bridge.sitl import netns as ns
 from gcs_bridge.sitl.report import format_summary, summary
 from gcs_bridge.sitl.runner import DEFAULT_SCENARIO, closed_loop
 from planners.checks import geometry_issues
+from planners.model import SitlSettings
 from planners.paths import METHODS
 from planners.scenario import ScenarioError, config_path, load_scenario
 from sitl_mock.adapter import GCS_LINK_PORT
+
+if TYPE_CHECKING:
+    from gcs_bridge.web import LivePage
 
 log = logging.getLogger(__name__)
 
@@ -123,6 +130,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         f"{GCS_LINK_PORT}, where QGroundControl listens), so a ground station watches the "
         "run (default: no second link; it doubles the vehicles' telemetry)",
     )
+    parser.add_argument(
+        "--web", nargs="?", const="", default=None, metavar="HOST:PORT",
+        help="show the run live in a browser: serve a page on HOST:PORT (default "
+        "127.0.0.1 and a free port; the URL is printed on stderr) that draws the field, "
+        "the UAVs, the communication circles, the subsystems, the new missions, the table "
+        "and a timeline of each replanning; the events are also written to "
+        "OUT/events.jsonl for 'uav-replan view OUT' (docs/web.md)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -158,10 +173,40 @@ def run(args: argparse.Namespace) -> int:
     if args.netns and (why := ns.unsupported()) is not None:
         return fail(args, f"--netns: {why}", EXIT_FAILED)
 
+    web = None
+    if args.web is not None:
+        from gcs_bridge.web import parse_address
+
+        try:
+            web = parse_address(args.web)
+        except ValueError as exc:
+            return fail(args, f"--web {args.web}: {exc}")
+
     def on_term(_sig: int, _frame: object) -> None:
         raise KeyboardInterrupt  # the same clean stop as Ctrl-C, report included
 
     signal.signal(signal.SIGTERM, on_term)
+    with contextlib.ExitStack() as stack:
+        page = None
+        if web is not None:
+            from gcs_bridge.web import WebError, live_page
+
+            try:
+                page = stack.enter_context(live_page(sc, *web, out=args.out))
+            except WebError as exc:
+                return fail(args, f"--web: {exc}")
+            print(f"uav-replan sitl: live page at {page.url}", file=sys.stderr, flush=True)
+        code = _run_loop(args, path, sitl, signing, page)
+    return code
+
+
+def _run_loop(
+    args: argparse.Namespace,
+    path: Path,
+    sitl: SitlSettings,
+    signing: bytes | None,
+    page: LivePage | None,
+) -> int:
     try:
         report = closed_loop(
             path,
@@ -180,9 +225,12 @@ def run(args: argparse.Namespace) -> int:
             vehicles_first=args.vehicles_first,
             all_autopilots=args.autopilot is not None,
             gcs_link_port=args.gcs_link_port,
+            observer=None if page is None else page.observer,
         )
     except RuntimeError as exc:
         return fail(args, exc, EXIT_FAILED)
+    if page is not None:
+        page.feed.finish(report["outcome"])
     if args.report:
         args.report.parent.mkdir(parents=True, exist_ok=True)
         args.report.write_text(json.dumps(report, indent=2))

@@ -22,7 +22,7 @@ import queue
 import signal
 import sys
 import time
-from collections.abc import Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -320,6 +320,7 @@ def closed_loop(
     vehicles_first: bool = False,
     all_autopilots: bool = False,
     gcs_link_port: int | None = None,
+    observer: Callable[[int, Event], None] | None = None,
 ) -> dict[str, Any]:
     """Run the closed loop once; returns the report (also written to `out`).
 
@@ -345,6 +346,9 @@ def closed_loop(
     `all_autopilots` makes `sitl.autopilot` apply to every UAV.
     `gcs_link_port` gives every vehicle PX4 SITL's second link, to that UDP
     port of its GCS host (14550: QGroundControl watches the run).
+    `observer(uid, event)` sees every event after the bookkeeping has (the
+    live page, `gcs_bridge.web`); it runs on this thread, so it must return
+    at once and never raise.
     """
     out.mkdir(parents=True, exist_ok=True)
     eff = _effective_scenario(path, sitl, seed, out, all_autopilots=all_autopilots)
@@ -363,7 +367,7 @@ def closed_loop(
             sc, eff, groups, sitl, out=out, tlog=tlog, estimator=estimator, progress=progress,
             signing_key=signing_key, mavlink_loss=mavlink_loss,
             mavlink_jitter_s=mavlink_jitter_s, disrupt=disrupt, topo=topo,
-            vehicles_first=vehicles_first, gcs_link_port=gcs_link_port,
+            vehicles_first=vehicles_first, gcs_link_port=gcs_link_port, observer=observer,
         )
     finally:
         if topo is not None:
@@ -387,6 +391,7 @@ def _closed_loop(
     topo: ns.Topology | None,
     vehicles_first: bool,
     gcs_link_port: int | None,
+    observer: Callable[[int, Event], None] | None = None,
 ) -> dict[str, Any]:
     ids = [u.id for u in sc.uavs]
     lossy = mavlink_loss > 0 or mavlink_jitter_s > 0
@@ -462,6 +467,8 @@ def _closed_loop(
 
     def take(uid: int, event: Event) -> None:
         state.apply(uid, event)
+        if observer is not None:
+            observer(uid, event)
         if isinstance(event, LogLine) and event.level >= level:
             shown.message(f"uav-replan sitl: {logging.getLevelName(event.level).lower()}: "
                           f"{event.message}")

@@ -1,0 +1,237 @@
+// uav-replan live view: draws the field and every snapshot the server sends
+// over the WebSocket (gcs_bridge/web/model.py says what a snapshot holds).
+// Plain JS and SVG, no dependencies. State for tests: window.uavReplan.
+"use strict";
+
+const NS = "http://www.w3.org/2000/svg";
+const PRIORITY_COLOUR = { general: "#546e7a", important: "#6a1b9a", urgent: "#c62828" };
+const STATE_COLOUR = { healthy: "#1565c0", exited: "#757575", reached: "#2e7d32",
+                       failed: "#000000" };
+const FAULT_COLOUR = { AF: "#ef6c00", NF: "#c62828" };
+const SUB_COLOURS = ["#00897b", "#8e24aa", "#3949ab", "#f4511e", "#6d4c41", "#c0ca33"];
+
+const view = window.uavReplan = {
+  field: null, last: null, snapshots: 0, faultShownAt: {}, tracks: {}, errors: [],
+};
+let H = 2500, U = 1;  // field height (m) and the size of one drawing unit (m)
+
+function el(tag, attrs, parent) {
+  const e = document.createElementNS(NS, tag);
+  for (const [k, v] of Object.entries(attrs || {})) e.setAttribute(k, v);
+  if (parent) parent.appendChild(e);
+  return e;
+}
+const $ = (id) => document.getElementById(id);
+const Y = (y) => H - y;  // y north, up on the page
+const task = (t) => (t === null || t === undefined ? "-" : "T" + t);
+function colourOf(u) {
+  if (u.state === "fault") return FAULT_COLOUR[u.fault] || "#ef6c00";
+  if (u.state === "exited" && u.fault === "NF") return FAULT_COLOUR.NF;
+  return STATE_COLOUR[u.state] || "#1565c0";
+}
+
+function drawField(f) {
+  view.field = f;
+  $("title").textContent = (f.title || "uav-replan") + ": " + f.scenario;
+  let w = 0, h = 0;
+  if (f.area_m) { [w, h] = f.area_m; }
+  const pts = [...f.tasks.map((t) => [t.x, t.y]), ...f.uavs.map((u) => u.start),
+               ...f.obstacles.map((o) => [o.x + o.r, o.y + o.r])];
+  for (const [x, y] of pts) { w = Math.max(w, x + 100); h = Math.max(h, y + 100); }
+  H = h; U = Math.max(w, h) / 100;
+  const svg = $("field");
+  svg.setAttribute("viewBox", `0 0 ${w} ${h}`);
+  for (const g of ["obstacles", "tasks"]) $(g).replaceChildren();
+  for (const o of f.obstacles) {
+    el("circle", { cx: o.x, cy: Y(o.y), r: o.r, class: "obstacle",
+                   fill: o.threat ? "url(#hatch)" : "#b0bec5",
+                   "fill-opacity": o.threat ? 0.5 : 0.6,
+                   stroke: o.threat ? "#c0392b" : "#78909c", "stroke-width": U / 4 }, $("obstacles"));
+  }
+  for (const t of f.tasks) {
+    const g = el("g", { class: "task", "data-id": t.id, "data-priority": t.priority }, $("tasks"));
+    const s = U * 1.6;
+    el("rect", { x: t.x - s, y: Y(t.y) - s, width: 2 * s, height: 2 * s,
+                 fill: PRIORITY_COLOUR[t.priority] || "#555", transform: `rotate(45 ${t.x} ${Y(t.y)})` }, g);
+    const label = el("text", { x: t.x + 2.4 * U, y: Y(t.y) + U, "font-size": 2.6 * U,
+                               fill: PRIORITY_COLOUR[t.priority] || "#555" }, g);
+    label.textContent = `T${t.id} ${t.priority}`;
+  }
+}
+
+function polyline(points, attrs, parent) {
+  return el("polyline", { points: points.map(([x, y]) => `${x},${Y(y)}`).join(" "),
+                          fill: "none", ...attrs }, parent);
+}
+
+function drawSnapshot(s) {
+  view.last = s;
+  view.snapshots += 1;
+  if (s.tracks) view.tracks = Object.fromEntries(Object.entries(s.tracks).map(([k, v]) => [k, v.slice()]));
+  // tracks: grown from the positions the snapshots carry
+  for (const u of s.uavs) {
+    if (u.x === null) continue;
+    const tr = view.tracks[u.id] || (view.tracks[u.id] = []);
+    const l = tr[tr.length - 1];
+    if (!l || Math.hypot(l[0] - u.x, l[1] - u.y) > 2) tr.push([u.x, u.y]);
+    if (u.state !== "healthy" && u.state !== "reached" && !(u.id in view.faultShownAt) && u.fault) {
+      view.faultShownAt[u.id] = Date.now() / 1000;
+    }
+  }
+  const tracks = $("tracks"); tracks.replaceChildren();
+  for (const [id, tr] of Object.entries(view.tracks)) {
+    if (tr.length > 1) polyline(tr, { stroke: "#90a4ae", "stroke-width": U / 5, "data-uav": id }, tracks);
+  }
+  const circles = $("circles"); circles.replaceChildren();
+  for (const c of s.circles) {
+    const g = el("g", { class: "circle", "data-uav": c.uav, "data-members": c.members.join(",") }, circles);
+    el("circle", { cx: c.x, cy: Y(c.y), r: c.r, fill: "#ffcc80", "fill-opacity": 0.08,
+                   stroke: "#ef6c00", "stroke-dasharray": `${U} ${U}`, "stroke-width": U / 4 }, g);
+  }
+  const links = $("links"); links.replaceChildren();
+  const pos = Object.fromEntries(s.uavs.filter((u) => u.x !== null).map((u) => [u.id, [u.x, u.y]]));
+  s.subsystems.forEach((sub, k) => {
+    const colour = SUB_COLOURS[k % SUB_COLOURS.length];
+    const g = el("g", { class: "subsystem", "data-centre": sub.centre, "data-state": sub.state,
+                        "data-members": sub.members.join(",") }, links);
+    const c = pos[sub.centre];
+    if (!c) return;
+    for (const [a, b] of sub.links) {
+      const p = pos[b]; if (!p) continue;
+      el("line", { x1: c[0], y1: Y(c[1]), x2: p[0], y2: Y(p[1]), stroke: colour,
+                   "stroke-width": sub.state === "forming" ? U / 5 : U / 2.5,
+                   "stroke-dasharray": sub.state === "forming" ? `${U} ${U / 2}` : "none" }, g);
+    }
+    el("circle", { cx: c[0], cy: Y(c[1]), r: 3.2 * U, fill: "none", stroke: colour,
+                   "stroke-width": U / 2.5 }, g);
+  });
+  const missions = $("missions"); missions.replaceChildren();
+  for (const m of s.missions) {
+    const g = el("g", { class: "mission", "data-uav": m.uav, "data-state": m.state,
+                        "data-task": m.task === null ? "" : m.task }, missions);
+    if (m.state === "acked" && m.waypoints.length) {
+      polyline(m.waypoints, { stroke: "#2e7d32", "stroke-width": U / 2.5 }, g);
+    } else if (m.from && m.to && m.task !== null) {
+      polyline([m.from, m.to], { stroke: "#2e7d32", "stroke-width": U / 4,
+                                 "stroke-dasharray": `${U} ${U}` }, g);
+    } else if (m.from && m.to && !(pos[m.uav] && view.last.uavs.find((u) => u.id === m.uav).fault === "NF")) {
+      // exits: back to launch (a crashed UAV goes nowhere)
+      polyline([m.from, m.to], { stroke: "#757575", "stroke-width": U / 4,
+                                 "stroke-dasharray": `${U / 2} ${U / 2}` }, g);
+    }
+  }
+  const uavs = $("uavs"); uavs.replaceChildren();
+  for (const u of s.uavs) {
+    if (u.x === null) continue;
+    const g = el("g", { class: "uav", "data-id": u.id, "data-state": u.state,
+                        "data-fault": u.fault || "", "data-level": u.level,
+                        transform: `translate(${u.x} ${Y(u.y)})` }, uavs);
+    const tri = el("polygon", { points: `0,${-2.6 * U} ${1.7 * U},${1.8 * U} 0,${0.9 * U} ${-1.7 * U},${1.8 * U}`,
+                                fill: colourOf(u), stroke: "#fff", "stroke-width": U / 5 }, g);
+    if (u.heading !== null) tri.setAttribute("transform", `rotate(${u.heading})`);
+    if (u.state === "exited") tri.setAttribute("fill-opacity", 0.55);
+    const t = el("text", { x: 2.4 * U, y: -1.4 * U, "font-size": 2.6 * U, fill: colourOf(u) }, g);
+    t.textContent = `U${u.id}` + (u.fault ? ` ${u.label}` : "") + (u.state === "exited" ? " exited" : "")
+      + (u.state === "reached" ? " ✓" : "");
+  }
+  drawSide(s);
+}
+
+function drawSide(s) {
+  const sim = s.sim_time_s === null ? "not started" : `t = ${s.sim_time_s.toFixed(1)} s simulated`;
+  let clock = `${sim} · speed-up ×${s.speedup}`;
+  if (s.ended && s.ended !== "replay") clock += ` · run ended: ${s.ended}`;
+  if (s.source === "mesh") clock = "watching the mesh (read-only) · " + clock;
+  $("clock").textContent = clock;
+  $("progress").textContent = s.progress + (s.dropped ? ` · ${s.dropped} events dropped by the page` : "");
+  const body = $("table").tBodies[0]; body.replaceChildren();
+  for (const r of s.table) {
+    const tr = document.createElement("tr");
+    tr.dataset.uav = r.uav;
+    if (r.note !== "keeps") tr.className = "changed";
+    const reached = r.reached ? "yes" : (r.final_task === null ? "-" : "no");
+    for (const [v, cls] of [[`U${r.uav}`], [r.fault], [task(r.initial_task)], [task(r.final_task)],
+                            [r.note], [reached, !r.reached && r.final_task !== null && s.ended ? "no" : ""]]) {
+      const td = document.createElement("td"); td.textContent = v; if (cls) td.className = cls; tr.appendChild(td);
+    }
+    body.appendChild(tr);
+  }
+  const check = $("reportcheck");
+  if (s.report_table) {
+    const same = JSON.stringify(s.report_table) === JSON.stringify(s.table);
+    check.className = same ? "same" : "differs";
+    check.textContent = same ? "equal to report.json's table" : "differs from report.json's table";
+  } else { check.textContent = ""; check.className = ""; }
+  const tl = $("timeline");
+  if (!s.timeline.length) { tl.innerHTML = '<p class="none">no replanning yet</p>'; }
+  else {
+    tl.replaceChildren();
+    for (const sess of s.timeline) {
+      const d = document.createElement("div"); d.className = "session";
+      d.dataset.centre = sess.centre;
+      const lat = sess.fault_to_last_ack_ms === null ? sess.status
+        : `last ACK ${Math.round(sess.fault_to_last_ack_ms)} ms after the fault, ${Math.round(sess.request_to_last_ack_ms)} ms after the request`;
+      d.innerHTML = `<span class="lat"></span><span class="head"></span><ol></ol>`;
+      d.querySelector(".head").textContent = `U${sess.centre}'s subsystem {${sess.members.map((m) => "U" + m).join(", ")}}`;
+      d.querySelector(".lat").textContent = lat;
+      const ol = d.querySelector("ol");
+      for (const e of sess.entries) {
+        const li = document.createElement("li");
+        const t = e.since_fault_ms === null ? "" : `+${Math.round(e.since_fault_ms)} ms`;
+        const r = e.since_request_ms === null ? "" : ` (+${Math.round(e.since_request_ms)})`;
+        li.innerHTML = `<span class="t"></span> `;
+        li.querySelector(".t").textContent = t + r;
+        li.appendChild(document.createTextNode(`${e.what} U${e.uav} · t = ${e.sim_s.toFixed(1)} s`));
+        ol.appendChild(li);
+      }
+      tl.appendChild(d);
+    }
+  }
+  $("notes").textContent = (s.errors || []).join("; ");
+  if (s.replay) drawReplay(s.replay);
+}
+
+// --- replay (uav-replan view) --------------------------------------------------------------
+let socket = null, playing = false, cursor = 0, span = 0, lastTick = 0;
+function drawReplay(r) {
+  $("replay").hidden = false;
+  span = r.t1 - r.t0; cursor = r.cursor - r.t0;
+  if (!dragging) $("slider").value = span > 0 ? Math.round(1000 * cursor / span) : 0;
+  $("cursor").textContent = `${cursor.toFixed(1)} / ${span.toFixed(1)} s wall`;
+}
+let dragging = false;
+function seek(seconds) { if (socket && socket.readyState === 1) socket.send(JSON.stringify({ seek: seconds })); }
+$("slider").addEventListener("input", () => { dragging = true; seek(span * $("slider").value / 1000); });
+$("slider").addEventListener("change", () => { dragging = false; });
+$("play").addEventListener("click", () => {
+  playing = !playing; $("play").textContent = playing ? "pause" : "play";
+  if (playing && cursor >= span) seek(0);
+  lastTick = performance.now();
+});
+setInterval(() => {
+  if (!playing) return;
+  const now = performance.now();
+  const next = cursor + (now - lastTick) / 1000 * Number($("rate").value);
+  lastTick = now;
+  if (next >= span) { playing = false; $("play").textContent = "play"; seek(span); return; }
+  cursor = next; seek(next);
+}, 100);
+
+// --- the connection ------------------------------------------------------------------------
+function connect() {
+  const ws = new WebSocket(`ws://${location.host}/ws`);
+  socket = ws;
+  ws.onopen = () => { $("conn").textContent = "live"; $("conn").className = "on"; };
+  ws.onmessage = (m) => {
+    const data = JSON.parse(m.data);
+    if (data.kind === "field") drawField(data);
+    else if (data.kind === "snapshot") drawSnapshot(data);
+  };
+  ws.onclose = () => {
+    const ended = view.last && view.last.ended;
+    $("conn").textContent = ended ? "server closed (the run is over; the page shows its end)" : "disconnected";
+    $("conn").className = "off";
+    view.closed = true;
+  };
+}
+connect();
