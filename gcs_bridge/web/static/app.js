@@ -149,7 +149,7 @@ function drawSide(s) {
     const tr = document.createElement("tr");
     tr.dataset.uav = r.uav;
     if (r.note !== "keeps") tr.className = "changed";
-    const reached = r.reached ? "yes" : (r.final_task === null ? "-" : "no");
+    const reached = r.reached ? "yes" : r.final_task === null ? "-" : s.ended ? "no" : "not yet";
     for (const [v, cls] of [[`U${r.uav}`], [r.fault], [task(r.initial_task)], [task(r.final_task)],
                             [r.note], [reached, !r.reached && r.final_task !== null && s.ended ? "no" : ""]]) {
       const td = document.createElement("td"); td.textContent = v; if (cls) td.className = cls; tr.appendChild(td);

@@ -1,0 +1,87 @@
+"""`uav-replan view OUT_DIR`: replay a finished closed loop in the live page, with a time slider."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import signal
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+from gcs_bridge.cli.common import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, fail
+
+log = logging.getLogger(__name__)
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.description = (
+        "Replay a finished 'uav-replan sitl --web' run in the browser: the same page as "
+        "the live run, with a time slider and play. OUT_DIR is the run's --out folder: it "
+        "needs events.jsonl (every event of the run, written by --web) and scenario.yaml; "
+        "report.json, when there, is shown beside the replayed table. Serves until Ctrl-C."
+    )
+    parser.add_argument("out_dir", type=Path, metavar="OUT_DIR",
+                        help="the run's folder (default of sitl: out/sitl)")
+    parser.add_argument(
+        "--listen", default="", metavar="HOST:PORT",
+        help="where to serve the page (default 127.0.0.1 and a free port; the URL is "
+        "printed on stderr)",
+    )
+
+
+def run(args: argparse.Namespace) -> int:
+    from gcs_bridge.web.feeds import ReplayFeed
+    from gcs_bridge.web.record import EVENTS_FILE, RecordError, read_events
+    from gcs_bridge.web.server import PageServer, WebError, parse_address
+    from planners.scenario import ScenarioError, load_scenario
+
+    out: Path = args.out_dir
+    events_path, scenario_path = out / EVENTS_FILE, out / "scenario.yaml"
+    if not out.is_dir():
+        return fail(args, f"OUT_DIR {out}: no such folder")
+    if not events_path.is_file():
+        return fail(args, f"OUT_DIR {out}: no {EVENTS_FILE}; only runs made with "
+                    "'uav-replan sitl --web' record their events (report.json alone has no "
+                    "positions to replay)")
+    try:
+        host, port = parse_address(args.listen)
+        scenario = load_scenario(scenario_path)
+        events = read_events(events_path)
+        report: dict[str, Any] | None = None
+        if (out / "report.json").is_file():
+            report = json.loads((out / "report.json").read_text(encoding="utf-8"))
+    except ValueError as exc:  # ScenarioError, RecordError, a bad --listen or JSON
+        where = "--listen" if not isinstance(exc, ScenarioError | RecordError) else ""
+        return fail(args, f"{where} {exc}".strip())
+    except OSError as exc:
+        return fail(args, exc)
+    if not events:
+        return fail(args, f"{events_path}: no events")
+    server = PageServer(ReplayFeed(scenario, events, report), host, port,
+                        title="uav-replan view")
+    try:
+        url = server.start()
+    except WebError as exc:
+        return fail(args, f"--listen: {exc}", EXIT_FAILED)
+    feed_span = events[-1][1].at - events[0][1].at
+    print(f"uav-replan view: {len(events)} events over {feed_span:.1f} s of {scenario.name}; "
+          f"replay at {url} (Ctrl-C stops)", file=sys.stderr, flush=True)
+    stop = threading.Event()
+    got: list[int] = []
+
+    def on_signal(sig: int, _frame: object) -> None:
+        got.append(sig)
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        server.stop(flush_s=0.0)
+    return EXIT_INTERRUPTED if signal.SIGINT in got else EXIT_OK
