@@ -40,20 +40,26 @@ def ours() -> list[str]:
     return ns.existing(f"uavr{os.getpid()}-")
 
 
-def _count_received(netns: str, address: str, port: int, ready: Any, out: Any) -> None:
-    """Child: join `netns`, count the datagrams that reach address:port."""
+def _count_received(netns: str, address: str, port: int, ready: Any, sent: Any,
+                    out: Any) -> None:
+    """Child: join `netns`, count the datagrams that reach address:port until the
+    sender is done and nothing more comes (the sender's start may take seconds on a
+    loaded machine: no idle timeout before it has finished)."""
     ns.enter(netns)
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind((address, port))
-        s.settimeout(1.0)
+        s.settimeout(0.2)
         ready.set()
         n = 0
-        try:
-            while True:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            try:
                 s.recv(64)
                 n += 1
-        except TimeoutError:
-            out.put(n)
+            except TimeoutError:
+                if sent.is_set():
+                    break
+        out.put(n)
 
 
 def _send(netns: str, address: str, port: int, n: int) -> None:
@@ -67,14 +73,20 @@ def _send(netns: str, address: str, port: int, n: int) -> None:
 
 def received(src: ns.Host, dst: ns.Host, n: int) -> int:
     ctx = mp.get_context("spawn")
-    ready, out = ctx.Event(), ctx.Queue()
-    rx = ctx.Process(target=_count_received, args=(dst.netns, dst.address, 9000, ready, out))
+    ready, sent, out = ctx.Event(), ctx.Event(), ctx.Queue()
+    rx = ctx.Process(target=_count_received,
+                     args=(dst.netns, dst.address, 9000, ready, sent, out))
     rx.start()
     try:
         assert ready.wait(30)
         tx = ctx.Process(target=_send, args=(src.netns, dst.address, 9000, n))
         tx.start()
         tx.join(30)
+        if tx.is_alive():
+            tx.kill()
+            tx.join(5)
+        assert tx.exitcode == 0
+        sent.set()
         return int(out.get(timeout=30))
     finally:
         rx.join(10)
