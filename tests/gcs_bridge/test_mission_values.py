@@ -259,3 +259,66 @@ def test_a_timer_before_it_is_due_does_nothing() -> None:
     c.handle_timer(1.5)
     (again,) = c.messages_to_send()
     assert again.get_type() == "MISSION_COUNT" and c.get_timer() == pytest.approx(3.0)
+
+
+def test_a_fresh_client_has_nothing_to_say() -> None:
+    c = MissionClient(1)
+    assert c.poll() is None and c.get_timer() is None and not c.busy
+    assert c.messages_to_send() == [] and c.progress == ("idle", 0, 0)
+
+
+def test_download_ack_is_addressed_to_the_vehicle_and_its_mission_type() -> None:
+    c = MissionClient(4, 3, mission_type=2)
+    c.download(0.0)
+    (req_list,) = c.messages_to_send()
+    assert (req_list.target_system, req_list.target_component, req_list.mission_type) == (4, 3, 2)
+    c.receive(from_vehicle(msg("MISSION_COUNT", target_system=255, count=1, mission_type=2), 4),
+              0.1)
+    (r0,) = c.messages_to_send()
+    assert (r0.target_system, r0.target_component, r0.mission_type, r0.seq) == (4, 3, 2, 0)
+    c.receive(from_vehicle(MissionItem(x=3).to_message(0, 255, 190, 2), 4), 0.2)
+    (ack,) = c.messages_to_send()
+    assert (ack.get_type(), ack.target_system, ack.target_component, ack.mission_type,
+            ack.type) == ("MISSION_ACK", 4, 3, 2, 0)
+    out = c.poll()
+    assert out is not None and out.items == (MissionItem(x=3),)
+    assert out.operation.value == "download" and out.accepted_at is None
+
+
+def test_clear_is_addressed_and_acknowledged() -> None:
+    c = MissionClient(4, 3, mission_type=1)
+    c.clear(0.0)
+    (clear,) = c.messages_to_send()
+    assert (clear.get_type(), clear.target_system, clear.target_component,
+            clear.mission_type) == ("MISSION_CLEAR_ALL", 4, 3, 1)
+    assert c.get_timer() == pytest.approx(1.5)
+    c.receive(from_vehicle(msg("MISSION_ACK", target_system=255, type=0, mission_type=1), 4),
+              0.4)
+    out = c.poll()
+    assert out is not None and out.ok and out.operation.value == "clear"
+    assert out.accepted_at == pytest.approx(0.4) and out.items == ()
+
+
+def test_verified_upload_compares_with_the_given_rule_from_the_given_item() -> None:
+    sent = [MissionItem(x=1), MissionItem(x=2)]
+    stored = [MissionItem(x=100), MissionItem(x=2, param1=7.0)]  # home rewritten, param changed
+
+    def run_upload(**kw: Any) -> Any:
+        c = MissionClient(1)
+        c.upload(sent, 0.0, verify=True, **kw)
+        for k in range(2):
+            c.receive(from_vehicle(msg("MISSION_REQUEST_INT", target_system=255, seq=k)), 0.1)
+        c.receive(from_vehicle(msg("MISSION_ACK", target_system=255, type=0)), 0.2)
+        assert c.progress == ("verify", 0, 0)
+        c.receive(from_vehicle(msg("MISSION_COUNT", target_system=255, count=2)), 0.3)
+        for k in range(2):
+            c.receive(from_vehicle(stored[k].to_message(k, 255, 190, 0)), 0.4)
+        return c.poll()
+
+    out = run_upload(verify_from=1, same=lambda s, g: s.x == g.x)
+    assert out is not None and out.ok and out.verified and out.accepted_at == pytest.approx(0.2)
+    assert out.items == tuple(stored)
+    out = run_upload(verify_from=1)
+    assert out is not None and isinstance(out.error, MissionVerifyError) and out.error.seq == 1
+    out = run_upload(same=lambda s, g: s.x == g.x)
+    assert out is not None and isinstance(out.error, MissionVerifyError) and out.error.seq == 0
