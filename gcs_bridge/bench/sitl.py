@@ -17,6 +17,7 @@ compete shows.
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing as mp
 import queue
 import statistics
@@ -34,13 +35,27 @@ from planners.scenario import config_path, load_scenario
 REPEATS = 3
 
 
-def _one(name: str) -> tuple[dict[str, Any], float]:
-    """One closed loop and the planner's time on its snapshot (ms)."""
+def _one(name: str, web: bool = False) -> tuple[dict[str, Any], float]:
+    """One closed loop and the planner's time on its snapshot (ms). With `web`,
+    the live page runs beside it with one page reading every snapshot."""
     from gcs_bridge.sitl.runner import closed_loop
 
     sc = load_scenario(config_path(name))
-    with tempfile.TemporaryDirectory() as tmp:
-        report = closed_loop(config_path(name), sc.sitl, out=Path(tmp), progress=False)
+    with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
+        observer = None
+        if web:
+            from gcs_bridge.web import live_page
+            from gcs_bridge.web.probe import PageProbe
+
+            page = stack.enter_context(live_page(sc, out=Path(tmp)))
+            probe = PageProbe(page.url).start()
+            stack.callback(probe.stop)
+            observer = page.observer
+        report = closed_loop(config_path(name), sc.sitl, out=Path(tmp), progress=False,
+                             observer=observer)
+        if web:
+            report["page_hz"] = probe.rate_hz
+            report["page_dropped"] = page.feed.model.dropped
         snap = load_scenario(Path(tmp) / "snapshot.yaml")
         est = scenario_estimator(snap, fallback=path_estimator(snap))
         t0 = time.perf_counter()
@@ -103,20 +118,21 @@ def _median(values: list[float | None]) -> float | None:
 
 
 def run(quick: bool, seed: int, load: int = 0, runs: int | None = None,
-        scenarios: list[str] | None = None) -> dict[str, Any]:
+        scenarios: list[str] | None = None, web: bool = False) -> dict[str, Any]:
     """`runs` closed loops per scenario (default 1 quick, else REPEATS) with `load`
     busy processes beside them; `scenarios` (file names in config/) replaces the
-    default set (the paper's two cases and, unless quick, fleet_100)."""
+    default set (the paper's two cases and, unless quick, fleet_100). `web` runs
+    the live page beside every loop, read by one page (gcs_bridge.web.probe)."""
     names = scenarios or (["paper_4_2_1.yaml", "paper_4_2_2.yaml"]
                           + ([] if quick else ["fleet_100.yaml"]))
     repeats = runs or (1 if quick else REPEATS)
     with busy(load) as load_report:
-        rows = [_row(name, repeats) for name in names]
-    return {"seed": seed, "load": load_report, "rows": rows}
+        rows = [_row(name, repeats, web) for name in names]
+    return {"seed": seed, "load": load_report, "web": web, "rows": rows}
 
 
-def _row(name: str, repeats: int) -> dict[str, Any]:
-    runs = [_one(name) for _ in range(repeats)]
+def _row(name: str, repeats: int, web: bool = False) -> dict[str, Any]:
+    runs = [_one(name, web) for _ in range(repeats)]
     reports = [r for r, _ in runs]
     acks = [r["replan_latency_ms"] for r in reports]
     known = [a for a in acks if a is not None]
@@ -142,6 +158,8 @@ def _row(name: str, repeats: int) -> dict[str, Any]:
             for x in ref
             if x.get("match") and x.get("subsystems_equal") == x.get("subsystems_total")
         ),
+        **({"page_hz": _median([r.get("page_hz") for r in reports]),
+            "page_dropped": sum(r.get("page_dropped") or 0 for r in reports)} if web else {}),
     }
 
 
@@ -155,6 +173,10 @@ def format_table(result: dict[str, Any]) -> str:
         shares = ", ".join(f"{x:.2f}" for x in load.get("core_share", []))
         beside = (f"{load['busy_processes']} busy process(es) beside the loop, "
                   f"core share {shares or '-'}")
+    if result.get("web"):
+        hz = [r["page_hz"] for r in result["rows"] if r.get("page_hz")]
+        beside += ("; the live page beside every loop, read by one page "
+                   f"({min(hz) if hz else 0:.1f} snapshots/s or more)")
     lines = [
         "sitl: wall ms after the fault's injection, median of the runs "
         f"(includes the emulated radio delay); {beside}",

@@ -35,6 +35,8 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "upload": ("gcs_bridge.cli.mission", "upload a .plan / QGC WPL 110 mission to a vehicle"),
     "download": ("gcs_bridge.cli.mission", "download a vehicle's mission to a file"),
     "bench": ("gcs_bridge.cli.bench", "benchmarks, printing ratios measured in one run"),
+    "view": ("gcs_bridge.cli.view", "replay a finished 'sitl --web' run in the browser"),
+    "watch": ("gcs_bridge.cli.watch", "watch a running fleet replan, read-only from the mesh"),
 }
 
 

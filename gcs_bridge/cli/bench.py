@@ -57,13 +57,19 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="a scenario file of config/ to run instead of the default set "
         "(paper_4_2_1.yaml, paper_4_2_2.yaml and, unless --quick, fleet_100.yaml); repeatable",
     )
+    sitl.add_argument(
+        "--web", action="store_true",
+        help="run the live page (sitl --web) beside every closed loop, with one page "
+        "reading every snapshot, to compare the loop's figures with and without it",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
     names = list(BENCHES) if args.which == "all" else [args.which]
-    sitl_opts = {"load": args.load, "runs": args.runs, "scenarios": args.scenario}
+    sitl_opts = {"load": args.load, "runs": args.runs, "scenarios": args.scenario,
+                 "web": args.web}
     given = [o for o, v in (("--load", args.load), ("--runs", args.runs),
-                            ("--scenario", args.scenario)) if v]
+                            ("--scenario", args.scenario), ("--web", args.web)) if v]
     if given and args.which != "sitl":
         print(f"uav-replan bench: error: {', '.join(given)} applies to the sitl benchmark only",
               file=sys.stderr)

@@ -188,7 +188,9 @@ class LiveModel:
                 m.state, m.acked_at, m.verified = "acked", event.accepted_at, event.verified
                 m.task, m.waypoints = event.task, tuple(event.waypoints)
                 self.missions[uid] = m
-                self._ack(uid, "new mission", event.accepted_at)
+                # the mesh carries no MISSION_ACK: what it shows is the task beaconed
+                self._ack(uid, "new mission" if self.source != "mesh"
+                          else "beacon shows the new task", event.accepted_at)
             case UploadFailed(initial=False):
                 if uid in self.missions:
                     self.missions[uid].state = "failed"
@@ -196,6 +198,8 @@ class LiveModel:
                 leaving = self.missions.get(uid)
                 if leaving is not None and leaving.task is None:
                     leaving.state = "exiting"
+                if self.source == "mesh":
+                    self._ack(uid, "beacon shows no task", wall)
             case ExitAcked():
                 leaving = self.missions.get(uid)
                 if leaving is not None and leaving.task is None:

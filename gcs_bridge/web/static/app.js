@@ -141,7 +141,12 @@ function drawSide(s) {
   const sim = s.sim_time_s === null ? "not started" : `t = ${s.sim_time_s.toFixed(1)} s simulated`;
   let clock = `${sim} · speed-up ×${s.speedup}`;
   if (s.ended && s.ended !== "replay") clock += ` · run ended: ${s.ended}`;
-  if (s.source === "mesh") clock = "watching the mesh (read-only) · " + clock;
+  if (s.source === "mesh") {
+    const m = s.mesh || {};
+    clock = `watching the mesh (read-only) · ${new Date(s.wall * 1000).toLocaleTimeString()} · `
+      + `${m.frames || 0} frames heard` + (Object.keys(m.dropped || {}).length
+        ? ` · dropped ${JSON.stringify(m.dropped)}` : "");
+  }
   $("clock").textContent = clock;
   $("progress").textContent = s.progress + (s.dropped ? ` · ${s.dropped} events dropped by the page` : "");
   const body = $("table").tBodies[0]; body.replaceChildren();
