@@ -1,0 +1,181 @@
+"""Gossip core rules at their boundaries, as the module docstring and MeshConfig state them.
+
+Found by mutation testing (docs/testing.md): the limits (u32 sequence space,
+resend window, skew, the bounded memories), the counters, the positions a
+frame carries and the configuration's validation had no test at the edge.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+
+from gcs_bridge.mesh import core as core_mod
+from gcs_bridge.mesh.core import (
+    GossipCore,
+    MeshConfig,
+    MeshStats,
+    RelayMode,
+    RelayPolicy,
+    ReplayWindow,
+)
+from gcs_bridge.mesh.envelope import DropReason, LocalMeshError
+
+from .helpers import KEY, SWARM, config, static
+
+
+def moving(t: float) -> tuple[float, float]:
+    return (10.0 * t, -2.0 * t)
+
+
+def test_config_limits() -> None:
+    assert MeshConfig(SWARM, KEY, seq_window=1).seq_window == 1
+    with pytest.raises(LocalMeshError, match=r"^seq_window must be >= 1$"):
+        MeshConfig(SWARM, KEY, seq_window=0)
+    assert MeshConfig(SWARM, KEY, max_skew_s=0.5, retransmit_window_s=0.5).max_skew_s == 0.5
+    assert MeshConfig(SWARM, KEY, max_skew_s=None, retransmit_window_s=100.0).max_skew_s is None
+    for bad in (0.0, -1.0):
+        with pytest.raises(LocalMeshError, match=r"^max_skew_s must be > 0 or None$"):
+            MeshConfig(SWARM, KEY, max_skew_s=bad)
+    assert MeshConfig(SWARM, KEY, retransmit_window_s=0.0).retransmit_window_s == 0.0
+    with pytest.raises(LocalMeshError, match=r"^retransmit_window_s must be >= 0$"):
+        MeshConfig(SWARM, KEY, retransmit_window_s=-0.1)
+    with pytest.raises(LocalMeshError, match=r"^retransmit_window_s must not exceed max_skew_s$"):
+        MeshConfig(SWARM, KEY, max_skew_s=2.0, retransmit_window_s=2.5)
+
+
+def test_stats_as_dict() -> None:
+    s = MeshStats(sent=1, resent=2, relayed=3, delivered=4)
+    s.dropped[DropReason.STALE] += 5
+    s.dropped[DropReason.DUPLICATE] += 6
+    assert s.as_dict() == {
+        "sent": 1, "resent": 2, "relayed": 3, "delivered": 4,
+        "dropped_duplicate": 6, "dropped_stale": 5,
+    }
+
+
+def test_send_numbers_from_zero_by_one_from_the_position_at_send_time() -> None:
+    c = GossipCore(config(), 7, moving)
+    steps = [c.send("k", b"x", t) for t in (1.0, 2.0, 3.0)]
+    envs = [s.transmissions[0].envelope for s in steps]
+    assert [s.seq for s in steps] == [e.seq for e in envs] == [0, 1, 2]
+    assert [e.sender_pos for e in envs] == [(10.0, -2.0), (20.0, -4.0), (30.0, -6.0)]
+    assert all(e.epoch == 0 and not e.relay_flag and e.hop == 0 for e in envs)
+    assert envs[0].origin == envs[0].sender == 7 and envs[0].timestamp == 1.0
+    assert c.send("k", b"", 4.0, relay=True).transmissions[0].envelope.relay_flag
+    assert c.stats.sent == 4 and c.stats.as_dict()["sent"] == 4
+
+
+def test_the_whole_u32_sequence_space_is_used_then_refused() -> None:
+    c = GossipCore(config(), 1, static((0.0, 0.0)))
+    c._next_seq = 0xFFFFFFFF
+    assert c.send("k", b"", 0.0).seq == 0xFFFFFFFF
+    exhausted = r"^sequence space exhausted: restart with a new epoch$"
+    with pytest.raises(LocalMeshError, match=exhausted):
+        c.send("k", b"", 0.0)
+    assert c.stats.sent == 1
+
+
+def test_resend_from_the_current_position_within_the_window() -> None:
+    c = GossipCore(config(retransmit_window_s=5.0), 1, moving)
+    c.send("k", b"p", 1.0)
+    again = c.resend(0, 6.0)  # exactly at the edge of the window: still kept
+    env = again.transmissions[0].envelope
+    assert again.seq == 0 and env.seq == 0 and env.payload == b"p" and env.timestamp == 1.0
+    assert env.sender_pos == (60.0, -12.0)
+    assert c.stats.resent == 1
+    assert c.resend(0, 6.001) == core_mod.Step()  # past it: forgotten
+    assert c.resend(5, 0.0).transmissions == ()  # never sent
+
+
+def test_resend_memory_keeps_the_newest_max_resendable(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(core_mod, "_MAX_RESENDABLE", 8)
+    c = GossipCore(config(), 1, static((0.0, 0.0)))
+    for _ in range(9):
+        c.send("k", b"", 0.0)
+    assert c.resend(0, 0.0).transmissions == ()
+    assert [c.resend(s, 0.0).seq for s in range(1, 9)] == list(range(1, 9))
+
+
+def test_skew_limit_is_inclusive_and_measured_from_the_origin_clock() -> None:
+    tx = GossipCore(config(max_skew_s=30.0), 1, static((0.0, 0.0)))
+    frame = tx.send("k", b"", 100.0).transmissions[0].data
+    rx = GossipCore(config(max_skew_s=30.0), 2, static((0.0, 0.0)))
+    assert len(rx.receive(frame, 130.0).deliveries) == 1
+    rx = GossipCore(config(max_skew_s=30.0), 2, static((0.0, 0.0)))
+    assert len(rx.receive(frame, 70.0).deliveries) == 1
+    rx = GossipCore(config(max_skew_s=30.0), 2, static((0.0, 0.0)))
+    assert rx.receive(frame, 130.01).deliveries == ()
+    assert rx.stats.dropped[DropReason.STALE] == 1
+
+
+def test_relays_count_and_carry_the_relay_position_at_relay_time() -> None:
+    a = GossipCore(config(), 1, static((0.0, 0.0)))
+    relay = GossipCore(config(), 2, moving)
+    for t in (1.0, 2.0):
+        out = relay.receive(a.send("k", b"", t).transmissions[0].data, t)
+        assert out.transmissions[0].envelope.sender_pos == moving(t)
+    assert relay.stats.relayed == 2
+
+
+def test_late_original_is_relayed_from_the_position_at_that_time() -> None:
+    a = GossipCore(config(), 1, static((0.0, 0.0)))
+    b = GossipCore(config(), 2, static((1.0, 0.0)))
+    c = GossipCore(config(), 3, moving)
+    orig = a.send("k", b"", 1.0).transmissions[0]
+    relayed = b.receive(orig.data, 1.0).transmissions[0]
+    assert c.receive(relayed.data, 1.5).transmissions == ()  # hop 1: not relayed
+    (late,) = c.receive(orig.data, 2.0).transmissions
+    assert late.envelope.hop == 1 and late.envelope.sender_pos == moving(2.0)
+    assert c.stats.relayed == 1
+
+
+def test_a_kind_the_policy_does_not_relay_is_not_relayed_when_its_original_comes_late() -> None:
+    policy = RelayPolicy(RelayMode.KINDS, frozenset({"a"}))
+    a = GossipCore(config(policy), 1, static((0.0, 0.0)))
+    b = GossipCore(config(), 2, static((1.0, 0.0)))  # relays everything
+    c = GossipCore(config(policy), 3, static((2.0, 0.0)))
+    orig = a.send("b", b"", 1.0).transmissions[0]
+    relayed = b.receive(orig.data, 1.0).transmissions[0]
+    assert len(c.receive(relayed.data, 1.0).deliveries) == 1
+    late = c.receive(orig.data, 1.0)
+    assert late == core_mod.Step() and c.stats.relayed == 0
+
+
+def test_the_late_relay_memory_keeps_the_newest(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(core_mod, "_MAX_UNRELAYED", 3)
+    a = GossipCore(config(), 1, static((0.0, 0.0)))
+    b = GossipCore(config(), 2, static((1.0, 0.0)))
+    c = GossipCore(config(), 3, static((2.0, 0.0)))
+    origs = [a.send("k", b"", 1.0).transmissions[0] for _ in range(4)]
+    for o in origs:  # c hears b's copies of all four first
+        c.receive(b.receive(o.data, 1.0).transmissions[0].data, 1.0)
+    assert c.receive(origs[0].data, 1.0).transmissions == ()  # the oldest was forgotten
+    assert [len(c.receive(o.data, 1.0).transmissions) for o in origs[1:]] == [1, 1, 1]
+
+
+def test_replay_window_new_epoch_forgets_the_old_sequence_numbers() -> None:
+    w = ReplayWindow(8)
+    w.record(1, 0, 5)
+    w.record(1, 1, 0)
+    assert w.check(1, 1, 5) is None  # seq 5 of epoch 1 is new
+    assert w.check(1, 1, 0) is DropReason.DUPLICATE
+    assert w.check(1, 0, 9) is DropReason.REPLAY  # an older epoch
+    assert w.check(1, 2, 0) is None
+
+
+def test_replay_window_edges() -> None:
+    w = ReplayWindow(4)
+    for s in (10, 12):
+        w.record(1, 0, s)
+    assert [w.check(1, 0, s) for s in (8, 9, 10, 11, 12, 13)] == [
+        DropReason.REPLAY, None, DropReason.DUPLICATE, None, DropReason.DUPLICATE, None]
+    w.record(1, 0, 16)  # the window slides: 13..16
+    assert [w.check(1, 0, s) for s in (12, 13, 16)] == [
+        DropReason.REPLAY, None, DropReason.DUPLICATE]
+
+
+def test_a_default_core_is_epoch_zero() -> None:
+    c = GossipCore(config(), 1, static((0.0, 0.0)))
+    assert c.epoch == 0 and replace(c.send("k", b"", 0.0).transmissions[0].envelope).epoch == 0
