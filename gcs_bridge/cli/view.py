@@ -18,10 +18,12 @@ log = logging.getLogger(__name__)
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.description = (
-        "Replay a finished 'uav-replan sitl --web' run in the browser: the same page as "
-        "the live run, with a time slider and play. OUT_DIR is the run's --out folder: it "
-        "needs events.jsonl (every event of the run, written by --web) and scenario.yaml; "
-        "report.json, when there, is shown beside the replayed table. Serves until Ctrl-C."
+        "Replay a finished closed loop in the browser: the same page as the live run, "
+        "with a time slider and play. OUT_DIR is the run's --out folder. A run made with "
+        "'uav-replan sitl --web' left every event in events.jsonl and replays in full; "
+        "any other is rebuilt from report.json's timeline, snapshot.yaml, the missions and "
+        "(with --tlog) the vehicles' tlogs, with less detail (docs/web.md). Serves until "
+        "Ctrl-C."
     )
     parser.add_argument("out_dir", type=Path, metavar="OUT_DIR",
                         help="the run's folder (default of sitl: out/sitl)")
@@ -42,25 +44,41 @@ def run(args: argparse.Namespace) -> int:
     events_path, scenario_path = out / EVENTS_FILE, out / "scenario.yaml"
     if not out.is_dir():
         return fail(args, f"OUT_DIR {out}: no such folder")
-    if not events_path.is_file():
-        return fail(args, f"OUT_DIR {out}: no {EVENTS_FILE}; only runs made with "
-                    "'uav-replan sitl --web' record their events (report.json alone has no "
-                    "positions to replay)")
+    report_path = out / "report.json"
+    if not events_path.is_file() and not report_path.is_file():
+        return fail(args, f"OUT_DIR {out}: neither {EVENTS_FILE} (written by 'uav-replan "
+                    "sitl --web') nor report.json: not a closed loop's folder")
+    if not scenario_path.is_file():
+        return fail(args, f"OUT_DIR {out}: no scenario.yaml (the runner writes it)")
     try:
         host, port = parse_address(args.listen)
+    except ValueError as exc:
+        return fail(args, f"--listen {args.listen}: {exc}")
+    note = None
+    try:
         scenario = load_scenario(scenario_path)
-        events = read_events(events_path)
         report: dict[str, Any] | None = None
-        if (out / "report.json").is_file():
-            report = json.loads((out / "report.json").read_text(encoding="utf-8"))
-    except ValueError as exc:  # ScenarioError, RecordError, a bad --listen or JSON
-        where = "--listen" if not isinstance(exc, ScenarioError | RecordError) else ""
-        return fail(args, f"{where} {exc}".strip())
+        if report_path.is_file():
+            report = json.loads(report_path.read_text(encoding="utf-8"))
+        if events_path.is_file():
+            events = read_events(events_path)
+        else:
+            from gcs_bridge.web.fromreport import load_run
+
+            assert report is not None
+            events = load_run(out, scenario, report)
+            tlogs = (out / "tlogs").is_dir()
+            note = ("replayed from report.json (no events.jsonl: the run was made without "
+                    "--web): " + ("positions from the tlogs" if tlogs else "no tlogs, so the "
+                    "UAVs stand at their launch points, then at the snapshot's positions") +
+                    "; faults as the report's final ones")
+    except (ScenarioError, RecordError, ValueError, KeyError) as exc:
+        return fail(args, exc)
     except OSError as exc:
         return fail(args, exc)
     if not events:
-        return fail(args, f"{events_path}: no events")
-    server = PageServer(ReplayFeed(scenario, events, report), host, port,
+        return fail(args, f"{out}: no events to replay")
+    server = PageServer(ReplayFeed(scenario, events, report, note=note), host, port,
                         title="uav-replan view")
     try:
         url = server.start()

@@ -120,8 +120,9 @@ class ReplayFeed:
     for the paper's cases: milliseconds)."""
 
     def __init__(self, scenario: Scenario, events: Sequence[tuple[int, Event]],
-                 report: dict[str, Any] | None = None) -> None:
+                 report: dict[str, Any] | None = None, note: str | None = None) -> None:
         self.scenario = scenario
+        self.note = note  # what the page should say about the replay (its sources)
         self.events = sorted(events, key=lambda ue: ue[1].at)
         self.times = [e.at for _, e in self.events]
         ready = [e for _, e in self.events if isinstance(e, MockReady)]
@@ -147,6 +148,7 @@ class ReplayFeed:
         snap["replay"] = {"t0": self.t0, "t1": self.t1, "cursor": wall,
                           "start_wall": model.run.start_wall}
         snap["ended"] = "replay"
+        snap["note"] = self.note
         if n == len(self.events) and self.report is not None:
             snap["report_table"] = report_table(self.report)
         return snap

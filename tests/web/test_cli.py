@@ -39,10 +39,10 @@ def test_sitl_web_names_the_option(capsys: pytest.CaptureFixture[str]) -> None:
     assert len(err.splitlines()) == 1
 
 
-def test_view_needs_a_recording(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+def test_view_needs_a_runs_folder(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
     assert main(["view", str(tmp_path)]) == 2
     err = capsys.readouterr().err
-    assert "no events.jsonl" in err and "sitl --web" in err
+    assert "neither events.jsonl" in err and "nor report.json" in err
     assert main(["view", str(tmp_path / "nothing")]) == 2
     assert "no such folder" in capsys.readouterr().err
 

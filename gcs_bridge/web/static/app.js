@@ -192,7 +192,7 @@ function drawSide(s) {
       tl.appendChild(d);
     }
   }
-  $("notes").textContent = (s.errors || []).join("; ");
+  $("notes").textContent = [s.note, ...(s.errors || [])].filter((x) => x).join("; ");
   if (s.replay) drawReplay(s.replay);
 }
 
