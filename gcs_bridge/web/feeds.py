@@ -147,7 +147,7 @@ class ReplayFeed:
         snap = model.snapshot(wall, tracks=True)
         snap["replay"] = {"t0": self.t0, "t1": self.t1, "cursor": wall,
                           "start_wall": model.run.start_wall}
-        snap["ended"] = "replay"
+        snap["ended"] = "replay" if n == len(self.events) else None  # the run's end reached
         snap["note"] = self.note
         if n == len(self.events) and self.report is not None:
             snap["report_table"] = report_table(self.report)

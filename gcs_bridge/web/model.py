@@ -87,6 +87,7 @@ class Session:
     formed_at: float | None = None
     agreed_by: dict[int, float] = field(default_factory=dict)  # member -> wall
     assignment: dict[int, int | None] = field(default_factory=dict)
+    before: dict[int, int | None] = field(default_factory=dict)  # members' tasks in the INPUTS
     acks: list[tuple[int, str, float]] = field(default_factory=list)  # uav, what, wall
     outcome: str | None = None
 
@@ -178,6 +179,7 @@ class LiveModel:
                     s.members = tuple(sorted(event.inputs.member_ids))
                 s.agreed_by[uid] = wall
                 s.assignment.update(event.assignment)
+                s.before.update({m.id: m.task for m in event.inputs.members})
             case DecisionAdopted():
                 s = self.sessions.setdefault(event.sid, Session(event.sid, event.sid[0]))
                 s.assignment[uid] = event.task
@@ -298,24 +300,31 @@ class LiveModel:
         ]
         subsystems = []
         timeline = []
-        for sid, s in sorted(self.sessions.items()):
+        # A request whose sender joined another centre leads nothing: not shown.
+        # On the map, a centre's latest session (a later epoch replaces its first).
+        shown = {sid: s for sid, s in self.sessions.items()
+                 if s.formed_at is not None or s.chosen_by or s.agreed_by}
+        latest = {s.centre: sid for sid, s in sorted(shown.items())}
+        for sid, s in sorted(shown.items()):
             members = s.members or tuple(sorted(s.chosen_by | {s.centre}))
             agreed = bool(s.agreed_by) and all(m in s.agreed_by for m in members)
-            # every member the allocation moved (a crashed one aside) acknowledged it
+            # every member the allocation moved acknowledged it (a crashed one cannot)
+            acked = {u for u, _, _ in s.acks}
             moved = [m for m, t in s.assignment.items()
-                     if m in run.uavs and t != run.uavs[m].initial_task
-                     and run.uavs[m].fault != "NF"]
-            done = bool(s.assignment) and all(any(u == m for u, _, _ in s.acks) for m in moved)
-            subsystems.append({
-                "sid": list(sid),
-                "centre": s.centre,
-                "members": list(members),
-                "links": [[s.centre, m] for m in members if m != s.centre],
-                "state": "acked" if agreed and done else "agreed" if agreed
-                else "formed" if s.formed_at is not None else "forming",
-                "assignment": {str(k): v for k, v in sorted(s.assignment.items())},
-                "outcome": s.outcome,
-            })
+                     if m in run.uavs and t != s.before.get(m, run.uavs[m].initial_task)
+                     and (m in acked or run.uavs[m].fault != "NF")]
+            done = bool(s.assignment) and all(m in acked for m in moved)
+            if latest[s.centre] == sid:
+                subsystems.append({
+                    "sid": list(sid),
+                    "centre": s.centre,
+                    "members": list(members),
+                    "links": [[s.centre, m] for m in members if m != s.centre],
+                    "state": "acked" if agreed and done else "agreed" if agreed
+                    else "formed" if s.formed_at is not None else "forming",
+                    "assignment": {str(k): v for k, v in sorted(s.assignment.items())},
+                    "outcome": s.outcome,
+                })
             # the requests of its own members (every UAV divides on all it heard)
             asked = {r: w for r, w in s.requested_at.items() if r in members or not s.members}
             first_req = min(asked.values(), default=None)

@@ -99,10 +99,12 @@ def test_one_replanning_from_request_to_ack(model: LiveModel) -> None:
     model.apply(3, RequestSent(at=f + 0.004, circle=(1,), task=2))
     s = model.snapshot(f + 0.01)
     assert s["circles"] == [{"uav": 3, "x": 560.0, "y": 1260.0, "r": 600.0, "members": [1]}]
-    assert s["subsystems"][0]["state"] == "forming"
+    assert s["subsystems"] == []  # a request leads nothing until some UAV chooses its sender
     model.apply(1, SubsystemChosen(at=f + 0.15, centre=3, heard=(3,)))
     model.apply(3, SubsystemChosen(at=f + 0.15, centre=3, heard=(3,)))
-    assert uav(model.snapshot(f + 0.15), 1)["centre"] == 3
+    s = model.snapshot(f + 0.15)
+    assert uav(s, 1)["centre"] == 3
+    assert (s["subsystems"][0]["state"], s["subsystems"][0]["members"]) == ("forming", [1, 3])
     model.apply(3, SubsystemFormed(at=f + 0.22, centre=3, members=(1, 3)))
     model.apply(1, SubsystemFormed(at=f + 0.23, centre=3, members=(1, 3)))
     sub = model.snapshot(f + 0.23)["subsystems"][0]
@@ -179,3 +181,23 @@ def test_table_is_the_reports(model: LiveModel, tmp_path) -> None:
     keys = ("initial_task", "final_task", "note", "reached")
     assert [{k: r[k] for k in keys} for r in model.table()] == [
         {k: u[k] for k in keys} for u in report["uavs"].values()]
+
+
+def test_a_later_epoch_replaces_its_centres_first_on_the_map(model: LiveModel) -> None:
+    """U2 leads a subsystem, later asks again (a new fault): the map shows the
+    new one, the timeline both; a requester that joined another centre leads nothing."""
+    f = T0 + 2.0
+    model.apply(4, RequestSent(at=f, circle=(2,), task=4))
+    model.apply(2, RequestSent(at=f, circle=(4, 7), task=5))
+    for u in (2, 4, 7):
+        model.apply(u, SubsystemChosen(at=f + 0.1, centre=2, heard=(2, 4)))
+    model.apply(2, SubsystemFormed(at=f + 0.2, centre=2, members=(2, 4, 7)))
+    model.apply(2, AllocationAgreed(at=f + 0.3, sid=(2, 1), assignment={2: 2, 4: 4, 7: 7},
+                                    inputs=_inputs((2, 1), [2, 4, 7])))
+    model.apply(2, RequestSent(at=f + 5, circle=(7,), task=5))
+    model.apply(2, SubsystemChosen(at=f + 5.1, centre=2, heard=(2,)))
+    model.apply(2, SubsystemFormed(at=f + 5.2, centre=2, members=(2, 7)))
+    s = model.snapshot(f + 6)
+    assert [(x["sid"], x["members"]) for x in s["subsystems"]] == [([2, 2], [2, 7])]
+    assert [t["sid"] for t in s["timeline"]] == [[2, 1], [2, 2]]
+    assert s["timeline"][0]["status"] == "nothing to acknowledge"  # nobody's task changed

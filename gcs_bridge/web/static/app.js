@@ -200,6 +200,7 @@ function drawSide(s) {
 let socket = null, playing = false, cursor = 0, span = 0, lastTick = 0;
 function drawReplay(r) {
   $("replay").hidden = false;
+  if (!view.closed) $("conn").textContent = "replay";
   span = r.t1 - r.t0; cursor = r.cursor - r.t0;
   if (!dragging) $("slider").value = span > 0 ? Math.round(1000 * cursor / span) : 0;
   $("cursor").textContent = `${cursor.toFixed(1)} / ${span.toFixed(1)} s wall`;
@@ -226,7 +227,10 @@ setInterval(() => {
 function connect() {
   const ws = new WebSocket(`ws://${location.host}/ws`);
   socket = ws;
-  ws.onopen = () => { $("conn").textContent = "live"; $("conn").className = "on"; };
+  ws.onopen = () => {
+    $("conn").textContent = "connected";
+    $("conn").className = "on";
+  };
   ws.onmessage = (m) => {
     const data = JSON.parse(m.data);
     if (data.kind === "field") drawField(data);
