@@ -50,7 +50,7 @@ TARGETS = (
         "mission",
         "gcs_bridge/mavlink/mission.py",
         ("tests/gcs_bridge/test_mission_core.py", "tests/gcs_bridge/test_mission_fuzz.py",
-         "tests/gcs_bridge/test_mission_rules.py", "tests/gcs_bridge/test_mut_*.py"),
+         "tests/gcs_bridge/test_mission_rules.py", "tests/gcs_bridge/test_mission_values.py"),
     ),
     Target(
         "mesh_core",
@@ -82,12 +82,204 @@ _ABSORB_ORDER = (
 )
 _GRID = "other = grid.get((cx + dx, cy + dy))"
 _GRID_WHY = "dx and dy run over -1, 0, 1: negating one visits the same nine cells"
-EQUIVALENT: dict[tuple[str, str, str, str], str] = {
+EQUIVALENT: dict[tuple[str, str, str, str], str | tuple[str, int]] = {
     (_DIV, "divide", _ABSORB, _ABSORB.replace("key=key", "key=None")): _ABSORB_ORDER,
     (_DIV, "divide", _ABSORB, _ABSORB.replace("key=key", "")): _ABSORB_ORDER,
     (_DIV, "neighbours_within", _GRID, _GRID.replace("cx + dx", "cx - dx")): _GRID_WHY,
     (_DIV, "neighbours_within", _GRID, _GRID.replace("cy + dy", "cy - dy")): _GRID_WHY,
 }
+_AL = "planners/allocation.py"
+_NK = "nk = counts.get(j, 0)"
+_NK_WHY = "j runs over the keys of `counts`: the default is never used"
+_DEL = "if old is not None and match.get(old) == u:"
+_DEL_WHY = (
+    "only unmatched UAVs start an augmenting path, so `old` is the task the caller one level "
+    "up reassigns (match[t] = u for that same t) right after: deleting it first or not, "
+    "or dropping `by_uav`'s value, leaves the same matching"
+)
+_RES = "residual[j] *= 1.0 - problem.p[i]"
+EQUIVALENT.update({
+    (_AL, "_adjust", _NK, "nk = counts.get(j, None)"): _NK_WHY,
+    (_AL, "_adjust", _NK, "nk = counts.get(j, )"): _NK_WHY,
+    (_AL, "_adjust", _NK, "nk = counts.get(j, 1)"): _NK_WHY,
+    (_AL, "_adjust", "elif nk > 1:", "elif nk >= 1:"): (
+        "one bidder subtracts alpha * 0 / N * (...) = 0, and the floor at 0 keeps a benefit "
+        "that starts at a task value >= 0 (validated at load) unchanged"
+    ),
+    (_AL, "benefit_auction", "price = {j: 0.0 for j in problem.tasks}",
+     "price = {j: 1.0 for j in problem.tasks}"): (
+        "every price starts 1 higher and every raise is relative to the current price: all "
+        "nets and offers shift by the same constant, so every bid and holder is the same"
+    ),
+    (_AL, "benefit_auction", "bids: dict[int, int] = {}", "bids: dict[int, int] = None"): (
+        "reassigned at the start of every round, and max_rounds >= 1 is enforced at load"
+    ),
+    (_AL, "max_matching", "old = by_uav.get(u)", "old = None"): _DEL_WHY,
+    (_AL, "max_matching", "old = by_uav.get(u)", "old = by_uav.get(None)"): _DEL_WHY,
+    (_AL, "max_matching", _DEL, _DEL.replace(" and ", " or ")): _DEL_WHY,
+    (_AL, "max_matching", _DEL, _DEL.replace("is not None", "is None")): _DEL_WHY,
+    (_AL, "max_matching", _DEL, _DEL.replace("get(old)", "get(None)")): _DEL_WHY,
+    (_AL, "max_matching", _DEL, _DEL.replace("== u", "!= u")): _DEL_WHY,
+    (_AL, "max_matching", "by_uav[u] = t", "by_uav[u] = None"): _DEL_WHY,
+    # The same line twice in the function: only the first (the matched UAVs,
+    # one per task) is equivalent; the test of the leftovers kills the second.
+    (_AL, "complete_assignment", _RES, "residual[j] = 1.0 - problem.p[i]"): (
+        "(first of the two identical lines only) the matching puts one UAV on each task, so "
+        "its residual is 1 * (1 - p) either way", 1,
+    ),
+    (_AL, "consensus_auction", "n = max(len(problem.uavs), 1)", "n = max(len(problem.uavs), 2)"): (
+        "differs only for one UAV, which is assigned in the first round; the benefits raised "
+        "with n are never read after that"
+    ),
+    (_AL, "consensus_auction",
+     "winner, _ = max(bs, key=lambda b: (problem.level[b[0]], b[1], -b[0]))",
+     "winner, _ = max(bs, key=lambda b: (problem.level[b[0]], b[1], -b[1]))"): (
+        "bids are collected in ascending UAV id order and max() keeps the first of equal "
+        "keys, so on equal level and score the lower id wins either way"
+    ),
+})
+
+
+_MI = "gcs_bridge/mavlink/mission.py"
+_RESET = (
+    "initial value of transfer state that upload(), download() or clear() sets (through "
+    "_begin or _start_*) before anything reads it"
+)
+_LOWER = "msg() looks the message class up by the lower-cased name"
+_CACHE = "the per-transfer cache of built item messages: a miss rebuilds an equal message"
+_FRONTIER = "request 0 is always answered (`seq != 0`), so 0 or 1 in the frontier changes nothing"
+_NO_REPLY = "the default is unreachable: every phase with a timer is in the table"
+_MISSION_EQ: list[tuple[str, str, str, str]] = [
+    ("MissionClient.__init__", "self._attempts = 0", "self._attempts = None", _RESET),
+    ("MissionClient.__init__", "self._attempts = 0", "self._attempts = 1", _RESET),
+    ("MissionClient.__init__", "self._items: tuple[MissionItem, ...] = ()",
+     "self._items: tuple[MissionItem, ...] = None", _RESET),
+    ("MissionClient.__init__", "self._item_msgs: dict[int, MavMessage] = {}",
+     "self._item_msgs: dict[int, MavMessage] = None", _RESET),
+    ("MissionClient.__init__", "self._verify = False", "self._verify = None", _RESET),
+    ("MissionClient.__init__", "self._verify = False", "self._verify = True", _RESET),
+    ("MissionClient.__init__", "self._verify_from = 0", "self._verify_from = None", _RESET),
+    ("MissionClient.__init__", "self._verify_from = 0", "self._verify_from = 1", _RESET),
+    ("MissionClient.__init__",
+     "self._same: Callable[[MissionItem, MissionItem], bool] | None = None",
+     'self._same: Callable[[MissionItem, MissionItem], bool] | None = ""', _RESET),
+    ("MissionClient.__init__", "self._max_requested = -1", "self._max_requested = None", _RESET),
+    ("MissionClient.__init__", "self._max_requested = -1", "self._max_requested = +1", _RESET),
+    ("MissionClient.__init__", "self._max_requested = -1", "self._max_requested = -2", _RESET),
+    ("MissionClient.__init__", "self._last_sent: MavMessage | None = None",
+     'self._last_sent: MavMessage | None = ""', _RESET),
+    ("MissionClient.__init__", "self._frontier: set[int] = {0}",
+     "self._frontier: set[int] = None", _RESET),
+    ("MissionClient.__init__", "self._frontier: set[int] = {0}",
+     "self._frontier: set[int] = {1}", _RESET),
+    ("MissionClient.__init__", "self._sent_last = False", "self._sent_last = None", _RESET),
+    ("MissionClient.__init__", "self._sent_last = False", "self._sent_last = True", _RESET),
+    ("MissionClient.__init__", "self._step_timeout = self.config.timeout_s",
+     "self._step_timeout = None", _RESET),
+    ("MissionClient.__init__", "self._restarts = 0", "self._restarts = None", _RESET),
+    ("MissionClient.__init__", "self._restarts = 0", "self._restarts = 1", _RESET),
+    ("MissionClient.__init__", "self._count = 0", "self._count = None", _RESET),
+    ("MissionClient.__init__", "self._count = 0", "self._count = 1", _RESET),
+    ("MissionClient.__init__", "self._next = 0", "self._next = None", _RESET),
+    ("MissionClient.__init__", "self._next = 0", "self._next = 1", _RESET),
+    ("MissionClient.__init__", "self._received: list[MissionItem] = []",
+     "self._received: list[MissionItem] = None", _RESET),
+    ("MissionClient.__init__", "self._operation = Operation.UPLOAD", "self._operation = None",
+     _RESET),
+    ("MissionClient.__init__", "self._accepted_at: float | None = None",
+     'self._accepted_at: float | None = ""', _RESET),
+    ("MissionClient.__init__", "self.own_component = own_component", "self.own_component = None",
+     "stored for callers; nothing in the client reads it (it sends no message of its own id)"),
+    ("MissionClient._start_upload", "self._sent_last = False", "self._sent_last = None",
+     "None is as false as False in `and self._sent_last`, its only reader"),
+    ("MissionClient._start_upload", '"MISSION_COUNT",', '"mission_count",', _LOWER),
+    ("MissionClient._start_clear", '"MISSION_CLEAR_ALL",', '"mission_clear_all",', _LOWER),
+    ("MissionClient._start_download", '"MISSION_REQUEST_LIST",', '"mission_request_list",',
+     _LOWER),
+    ("MissionClient._request_item", '"MISSION_REQUEST_INT",', '"mission_request_int",', _LOWER),
+    ("MissionClient._finish_download", '"MISSION_ACK",', '"mission_ack",', _LOWER),
+    ("MissionClient._finish_download", "type=mavlink2.MAV_MISSION_ACCEPTED,", "",
+     "msg() fills a missing field with 0, and MAV_MISSION_ACCEPTED is 0"),
+    ("MissionClient._on_request", "item_msg = self._item_msgs.get(seq)", "item_msg = None", _CACHE),
+    ("MissionClient._on_request", "item_msg = self._item_msgs.get(seq)",
+     "item_msg = self._item_msgs.get(None)", _CACHE),
+    ("MissionClient._on_request", "self._item_msgs[seq] = item_msg",
+     "self._item_msgs[seq] = None", _CACHE),
+    ("MissionClient._on_request", "reset=False,", "reset=None,",
+     "None is as false as False in `if reset:`"),
+    ("MissionClient._on_request",
+     "self._frontier = {0, 1} | {f for f in self._frontier if f > 0}",
+     "self._frontier = {1, 1} | {f for f in self._frontier if f > 0}", _FRONTIER),
+    ("MissionClient._on_request",
+     "self._frontier = {0, 1} | {f for f in self._frontier if f > 0}",
+     "self._frontier = {0, 1} | {f for f in self._frontier if f >= 0}", _FRONTIER),
+    ("MissionClient._on_request",
+     "self._frontier = {0, 1} | {f for f in self._frontier if f > 0}",
+     "self._frontier = {0, 1} | {f for f in self._frontier if f > 1}",
+     "1 is in {0, 1} already: keeping it or not from the old frontier is the same set"),
+    ("MissionClient.handle_timer", '}.get(self._phase, "a reply")', "}.get(self._phase, None)",
+     _NO_REPLY),
+    ("MissionClient.handle_timer", '}.get(self._phase, "a reply")', "}.get(self._phase, )",
+     _NO_REPLY),
+    ("MissionClient.handle_timer", '}.get(self._phase, "a reply")',
+     '}.get(self._phase, "XXa replyXX")', _NO_REPLY),
+    ("MissionClient.handle_timer", '}.get(self._phase, "a reply")',
+     '}.get(self._phase, "A REPLY")', _NO_REPLY),
+]
+EQUIVALENT.update({(_MI, f, b, a): why for f, b, a, why in _MISSION_EQ})
+
+
+_MC = "gcs_bridge/mesh/core.py"
+_LOG_ONLY = "the envelope passed to _drop is only used in its debug log line"
+_MASK = (
+    "bits at or above `size` are never read: check() answers REPLAY for top - seq >= size "
+    "before it looks at a bit"
+)
+_MESH_EQ: list[tuple[str, str, str, str]] = [
+    ("GossipCore._drop",
+     "if reason not in (DropReason.DUPLICATE, DropReason.OWN, DropReason.OUT_OF_RANGE):",
+     "if reason in (DropReason.DUPLICATE, DropReason.OWN, DropReason.OUT_OF_RANGE):",
+     "chooses only whether to write the debug log line"),
+    ("GossipCore._forget_sent", "break", "return", "the loop is the last statement"),
+    *[("GossipCore.receive", f"return self._drop({r}, env){c}", f"return self._drop({r}, None){c}",
+       _LOG_ONLY)
+      for r, c in (("DropReason.WRONG_SWARM", ""), ("DropReason.HOP_LIMIT", ""),
+                   ("DropReason.MALFORMED", "  # only the origin sends hop 0"),
+                   ("DropReason.OWN", ""), ("DropReason.STALE", ""), ("seen", ""))],
+    ("GossipCore.receive",
+     "if env.hop > 0 and self.config.relay.should_relay(replace(env, hop=0)):",
+     "if env.hop >= 0 and self.config.relay.should_relay(replace(env, hop=0)):",
+     "reached only when should_relay(env) is false; for hop 0, replace(env, hop=0) is env"),
+    ("GossipCore.receive", "self._unrelayed[key] = None", 'self._unrelayed[key] = ""',
+     "the dict is an ordered set: its values are never read"),
+    ("ReplayWindow.check", "return None if epoch > s_epoch else DropReason.REPLAY",
+     "return None if epoch >= s_epoch else DropReason.REPLAY",
+     "inside `if epoch != s_epoch`: equality cannot occur"),
+    ("ReplayWindow.record", "mask = (1 << self.size) - 1", "mask = (1 >> self.size) - 1", _MASK),
+    ("ReplayWindow.record", "mask = (1 << self.size) - 1", "mask = (2 << self.size) - 1", _MASK),
+    ("ReplayWindow.record", "if seq > top:", "if seq >= top:",
+     "for seq == top both branches set bit 0 and keep top"),
+]
+EQUIVALENT.update({(_MC, f, b, a): why for f, b, a, why in _MESH_EQ})
+
+
+_EN = "gcs_bridge/mesh/envelope.py"
+_CODEC = "Python's codec names are case-insensitive"
+_ENVELOPE_EQ: list[tuple[str, str, str, str]] = [
+    ("Codec._decode", 'swarm = _take(buf, off, swarm_len).decode("utf-8")',
+     'swarm = _take(buf, off, swarm_len).decode("UTF-8")', _CODEC),
+    ("Codec._decode", 'kind = _take(buf, off, kind_len).decode("ascii")',
+     'kind = _take(buf, off, kind_len).decode("ASCII")', _CODEC),
+    ("Codec.encode", 'swarm_b = env.swarm.encode("utf-8")', 'swarm_b = env.swarm.encode("UTF-8")',
+     _CODEC),
+    ("Codec.encode", 'kind_b = env.kind.encode("ascii")', 'kind_b = env.kind.encode("ASCII")',
+     _CODEC),
+    ("Envelope.__post_init__", 'swarm_b = self.swarm.encode("utf-8")',
+     'swarm_b = self.swarm.encode("UTF-8")', _CODEC),
+    ("Codec._decode", "magic, version = _HEADER.unpack_from(buf, 0)",
+     "magic, version = _HEADER.unpack_from(buf, )", "unpack_from's offset defaults to 0"),
+]
+EQUIVALENT.update({(_EN, f, b, a): why for f, b, a, why in _ENVELOPE_EQ})
 
 
 def _tracked_files() -> list[str]:
@@ -114,6 +306,9 @@ def _toml_list(items: list[str]) -> str:
     return "[" + ", ".join(json.dumps(i) for i in items) + "]"
 
 
+_LOG_CALL = r"^\s*(log|logger)\.(debug|info|warning|error|exception)\("
+
+
 def _configure(copy: Path, target: Target) -> list[str]:
     tests = sorted({str(p.relative_to(copy)) for g in target.tests for p in copy.glob(g)
                     if p.name.startswith("test_")})
@@ -126,6 +321,8 @@ def _configure(copy: Path, target: Target) -> list[str]:
         f"only_mutate = {_toml_list([target.source])}\n"
         f"pytest_add_cli_args_test_selection = {_toml_list(tests)}\n"
         'pytest_add_cli_args = ["-p", "no:cacheprovider"]\n'
+        # Logging calls: their text and arguments are not behaviour.
+        f"do_not_mutate_patterns = {_toml_list([_LOG_CALL])}\n"
     )
     pyproject.write_text(text)
     return tests
@@ -141,6 +338,33 @@ def _changed_lines(diff: str) -> tuple[str, str]:
         if m and not line.startswith(("---", "+++")):
             (before if m.group(1) == "-" else after).append(m.group(2).strip())
     return " / ".join(before), " / ".join(after)
+
+
+_DIFFS = """
+import json, sys
+from pathlib import Path
+from mutmut.mutation.diff_apply import get_diff_for_mutant
+names = json.load(sys.stdin)
+path = Path(sys.argv[1])
+print(json.dumps({n: get_diff_for_mutant(n, path=path) for n in names}))
+"""
+
+
+def _diffs(copy: Path, names: list[str]) -> dict[str, str]:
+    """The diff of each mutant (what `mutmut show` prints), in one process."""
+    if not names:
+        return {}
+    module = names[0].split(".x", 1)[0]
+    path = Path(*module.split(".")).with_suffix(".py")
+    out = subprocess.run([sys.executable, "-c", _DIFFS, str(path)], cwd=copy, check=True,
+                         input=json.dumps(names), capture_output=True, text=True).stdout
+    diffs: dict[str, str] = json.loads(out)
+    return diffs
+
+
+def _order(mutant: str) -> tuple[str, int]:
+    name, _, n = mutant.rpartition("__mutmut_")
+    return (name, int(n) if n.isdigit() else 0)
 
 
 def _function(mutant: str) -> str:
@@ -172,14 +396,22 @@ def run_target(
             status[name] = st
     module = target.source
     survivors: list[dict[str, str]] = []
-    for name, st in sorted(status.items()):
+    used: dict[tuple[str, str, str, str], int] = {}
+    alive = [n for n, st in status.items() if st in ("survived", "no tests")]
+    diffs = _diffs(copy, alive)
+    for name, st in sorted(status.items(), key=lambda kv: _order(kv[0])):
         if st not in ("survived", "no tests"):
             continue
-        diff = subprocess.run([str(MUTMUT), "show", name], cwd=copy, capture_output=True,
-                              text=True, check=True).stdout
+        diff = diffs[name]
         before, after = _changed_lines(diff)
         func = _function(name)
-        reason = EQUIVALENT.get((module, func, before, after))
+        key = (module, func, before, after)
+        entry = EQUIVALENT.get(key)
+        reason, limit = (entry, None) if isinstance(entry, str) or entry is None else entry
+        if reason is not None and limit is not None:
+            used[key] = used.get(key, 0) + 1
+            if used[key] > limit:  # more survivors of this line than judged equivalent
+                reason = None
         survivors.append({"mutant": name, "status": st, "function": func, "before": before,
                           "after": after, "equivalent": reason or "", "diff": diff})
     counts: dict[str, int] = {}
