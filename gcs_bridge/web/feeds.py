@@ -92,6 +92,7 @@ class LiveFeed:
     def _snapshot(self, now: float, tracks: bool) -> dict[str, Any]:
         snap = self.model.snapshot(now, tracks=tracks)
         snap["ended"] = self.ended
+        snap["wall"] = now  # when it was made (the page measures its own delay by it)
         return snap
 
     def tick(self, now: float) -> dict[str, Any] | None:

@@ -201,5 +201,4 @@ class MeshFeed(LiveFeed):
         snap = super()._snapshot(now, tracks)
         snap["mesh"] = {"frames": self.frames, "heard": dict(self.reader.heard),
                         "dropped": dict(self.reader.dropped)}
-        snap["wall"] = now
         return snap

@@ -67,6 +67,10 @@ function polyline(points, attrs, parent) {
 function drawSnapshot(s) {
   view.last = s;
   view.snapshots += 1;
+  if (s.wall && !s.replay) {  // how late a live snapshot arrives (same host: same clock)
+    view.delay = Date.now() / 1000 - s.wall;
+    view.maxDelay = Math.max(view.maxDelay || 0, view.delay);
+  }
   if (s.tracks) view.tracks = Object.fromEntries(Object.entries(s.tracks).map(([k, v]) => [k, v.slice()]));
   // tracks: grown from the positions the snapshots carry
   for (const u of s.uavs) {
