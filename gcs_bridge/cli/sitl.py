@@ -135,8 +135,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="show the run live in a browser: serve a page on HOST:PORT (default "
         "127.0.0.1 and a free port; the URL is printed on stderr) that draws the field, "
         "the UAVs, the communication circles, the subsystems, the new missions, the table "
-        "and a timeline of each replanning; the events are also written to "
-        "OUT/events.jsonl for 'uav-replan view OUT' (docs/web.md)",
+        "and a timeline of each replanning; every event also goes to events.jsonl in "
+        "--out, for 'uav-replan view' (docs/web.md)",
     )
 
 
