@@ -386,7 +386,6 @@ def run_target(
     with log.open("w") as fh:
         subprocess.run([str(MUTMUT), "run", "--max-children", "1"], cwd=copy, stdout=fh,
                        stderr=subprocess.STDOUT, check=False)
-    elapsed = time.monotonic() - start
     listing = subprocess.run([str(MUTMUT), "results", "--all", "true"], cwd=copy,
                              capture_output=True, text=True, check=True).stdout
     status: dict[str, str] = {}
@@ -394,17 +393,25 @@ def run_target(
         name, sep, st = line.strip().rpartition(": ")
         if sep and "__mutmut_" in name:
             status[name] = st
-    module = target.source
-    survivors: list[dict[str, str]] = []
-    used: dict[tuple[str, str, str, str], int] = {}
     alive = [n for n, st in status.items() if st in ("survived", "no tests")]
     diffs = _diffs(copy, alive)
-    for name, st in sorted(status.items(), key=lambda kv: _order(kv[0])):
-        if st not in ("survived", "no tests"):
-            continue
-        diff = diffs[name]
-        before, after = _changed_lines(diff)
-        func = _function(name)
+    survivors = [{"mutant": n, "status": status[n], "diff": diffs[n]} for n in alive]
+    counts: dict[str, int] = {}
+    for st in status.values():
+        counts[st] = counts.get(st, 0) + 1
+    result = _score(target, tests, counts, survivors)
+    result["seconds"] = round(time.monotonic() - start)
+    _write(result, target, out)
+    return result
+
+
+def _judge(module: str, survivors: list[dict[str, str]]) -> None:
+    """Fill each survivor's function, changed lines and equivalence reason."""
+    used: dict[tuple[str, str, str, str], int] = {}
+    survivors.sort(key=lambda s: _order(s["mutant"]))
+    for s in survivors:
+        before, after = _changed_lines(s["diff"])
+        func = _function(s["mutant"])
         key = (module, func, before, after)
         entry = EQUIVALENT.get(key)
         reason, limit = (entry, None) if isinstance(entry, str) or entry is None else entry
@@ -412,26 +419,40 @@ def run_target(
             used[key] = used.get(key, 0) + 1
             if used[key] > limit:  # more survivors of this line than judged equivalent
                 reason = None
-        survivors.append({"mutant": name, "status": st, "function": func, "before": before,
-                          "after": after, "equivalent": reason or "", "diff": diff})
-    counts: dict[str, int] = {}
-    for st in status.values():
-        counts[st] = counts.get(st, 0) + 1
-    total = len(status)
+        s.update(function=func, before=before, after=after, equivalent=reason or "")
+
+
+def _score(target: Target, tests: list[str], counts: dict[str, int],
+           survivors: list[dict[str, str]]) -> dict[str, object]:
+    _judge(target.source, survivors)
+    module = target.source
+    total = sum(counts.values())
     killed = sum(counts.get(k, 0) for k in ("killed", "timeout", "segfault"))
     equivalent = sum(1 for s in survivors if s["equivalent"])
     alive = total - killed - equivalent
     score = killed / (total - equivalent) if total > equivalent else 1.0
-    result: dict[str, object] = {
+    return {
         "module": module, "tests": tests, "mutants": total, "killed": killed,
         "equivalent": equivalent, "survived": alive, "score": score, "counts": counts,
-        "seconds": round(elapsed), "survivors": survivors,
+        "survivors": survivors,
     }
+
+
+def _write(result: dict[str, object], target: Target, out: Path) -> None:
     (out / f"{target.name}.json").write_text(json.dumps(result, indent=1, ensure_ascii=False))
     with (out / f"{target.name}-survivors.txt").open("w") as fh:
-        for s in survivors:
+        for s in result["survivors"]:  # type: ignore[attr-defined]
             tag = "EQUIVALENT: " + s["equivalent"] if s["equivalent"] else s["status"].upper()
             fh.write(f"# {tag}\n{s['diff']}\n")
+
+
+def rescore(target: Target, out: Path) -> dict[str, object]:
+    """Judge an earlier run's survivors again with the current EQUIVALENT list."""
+    old = json.loads((out / f"{target.name}.json").read_text())
+    survivors = [{k: s[k] for k in ("mutant", "status", "diff")} for s in old["survivors"]]
+    result = _score(target, old["tests"], old["counts"], survivors)
+    result["seconds"] = old.get("seconds", 0)
+    _write(result, target, out)
     return result
 
 
@@ -442,6 +463,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--workdir", type=Path, default=None,
                     help="where the copies go (default: a new temporary folder, removed after)")
     ap.add_argument("--out", type=Path, default=ROOT / "out" / "mutation")
+    ap.add_argument("--rescore", action="store_true",
+                    help="judge the survivors of the runs in --out again, without running")
     ap.add_argument("--rev", default=None,
                     help="score the tree of this commit instead of the work tree")
     args = ap.parse_args(argv)
@@ -455,7 +478,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     try:
         for t in chosen:
-            r = run_target(t, workdir, args.out, args.rev)
+            r = rescore(t, args.out) if args.rescore else run_target(t, workdir, args.out,
+                                                                       args.rev)
             rows.append(r)
             print(f"{t.name}: {r['killed']}/{r['mutants']} killed, {r['equivalent']} equivalent, "
                   f"{r['survived']} alive, score {100 * float(r['score']):.1f} % "  # type: ignore[arg-type]
