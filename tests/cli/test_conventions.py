@@ -38,6 +38,8 @@ CASES = {
     "upload": (["udpin:127.0.0.1:1", "f.plan"], "--verfiy", ["--timeout", "0"]),
     "download": (["udpin:127.0.0.1:1", "f.plan"], "--retires", ["--retries", "-1"]),
     "bench": (["scale"], "--quik", ["--seed", "x"]),
+    "view": (["out/sitl"], "--lisen", None),
+    "watch": (["--scenario", SCENARIO, "--swarm-key", "00" * 32], "--zenoh-conect", None),
 }
 
 
