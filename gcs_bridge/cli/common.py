@@ -16,7 +16,9 @@ from __future__ import annotations
 
 import argparse
 import logging
+import signal
 import sys
+import threading
 from collections.abc import Callable
 from pathlib import Path
 
@@ -126,3 +128,24 @@ def count(lo: int = 1, hi: int | None = None) -> Callable[[str], int]:
 
 
 port = count(1, 65535)
+
+
+def wait_for_signal() -> int:
+    """Block until SIGINT or SIGTERM; return which (the handlers before are restored).
+
+    For commands that serve until stopped from the main thread (`view`, `watch`)."""
+    stop = threading.Event()
+    got: list[int] = []
+
+    def on_signal(sig: int, _frame: object) -> None:
+        got.append(sig)
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        while not stop.wait(0.5):
+            pass
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+    return got[0]

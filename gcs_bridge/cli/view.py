@@ -7,11 +7,16 @@ import json
 import logging
 import signal
 import sys
-import threading
 from pathlib import Path
 from typing import Any
 
-from gcs_bridge.cli.common import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, fail
+from gcs_bridge.cli.common import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    fail,
+    wait_for_signal,
+)
 
 log = logging.getLogger(__name__)
 
@@ -87,19 +92,8 @@ def run(args: argparse.Namespace) -> int:
     feed_span = events[-1][1].at - events[0][1].at
     print(f"uav-replan view: {len(events)} events over {feed_span:.1f} s of {scenario.name}; "
           f"replay at {url} (Ctrl-C stops)", file=sys.stderr, flush=True)
-    stop = threading.Event()
-    got: list[int] = []
-
-    def on_signal(sig: int, _frame: object) -> None:
-        got.append(sig)
-        stop.set()
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        while not stop.wait(0.5):
-            pass
+        got = wait_for_signal()
     finally:
-        for s, h in old.items():
-            signal.signal(s, h)
         server.stop(flush_s=0.0)
-    return EXIT_INTERRUPTED if signal.SIGINT in got else EXIT_OK
+    return EXIT_INTERRUPTED if got == signal.SIGINT else EXIT_OK

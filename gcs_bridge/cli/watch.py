@@ -6,10 +6,15 @@ import argparse
 import logging
 import signal
 import sys
-import threading
 from typing import Any
 
-from gcs_bridge.cli.common import EXIT_FAILED, EXIT_INTERRUPTED, EXIT_OK, fail
+from gcs_bridge.cli.common import (
+    EXIT_FAILED,
+    EXIT_INTERRUPTED,
+    EXIT_OK,
+    fail,
+    wait_for_signal,
+)
 
 log = logging.getLogger(__name__)
 
@@ -105,28 +110,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"uav-replan watch: {topic} (listen {', '.join(listen) or '-'}, connect "
               f"{', '.join(connect) or '-'}); page at {url} (Ctrl-C stops)",
               file=sys.stderr, flush=True)
-        got = _wait_for_signal()
+        got = wait_for_signal()
         sub.undeclare()
     finally:
         if server is not None:
             server.stop(flush_s=0.0)
         session.close()
     return EXIT_INTERRUPTED if got == signal.SIGINT else EXIT_OK
-
-
-def _wait_for_signal() -> int:
-    stop = threading.Event()
-    got: list[int] = []
-
-    def on_signal(sig: int, _frame: object) -> None:
-        got.append(sig)
-        stop.set()
-
-    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
-    try:
-        while not stop.wait(0.5):
-            pass
-    finally:
-        for s, h in old.items():
-            signal.signal(s, h)
-    return got[0]
