@@ -195,12 +195,11 @@ def test_bound_on_one_address_sending_to_another_and_answering_who_talks() -> No
                 # A GCS connecting out (connect_out) takes the link over, as with PX4:
                 # the preset destination never sent anything, so the first sender wins.
                 caller.send_heartbeat(("127.0.0.2", info.local_port))
-                hb = lambda m: m.get_type() == "HEARTBEAT"  # noqa: E731
-                await recv_until(caller, hb, 5)
+                await recv_until(caller, is_heartbeat, 5)
                 gcs.pending()  # what was on its way before the switch
-                taken = await recv_until(caller, hb, 5)  # one more heartbeat, to the caller
+                taken = await recv_until(caller, is_heartbeat, 5)  # one more, to the caller
                 left = gcs.pending()
-            assert any(hb(m) for m in taken)
+            assert any(map(is_heartbeat, taken))
             assert left == []
         finally:
             gcs.close()
@@ -229,6 +228,10 @@ def is_ack(m: Any) -> bool:
     return bool(m.get_type() == "COMMAND_ACK")
 
 
+def is_heartbeat(m: Any) -> bool:
+    return bool(m.get_type() == "HEARTBEAT")
+
+
 @network
 def test_a_link_keeps_its_first_partner_and_reads_what_others_send() -> None:
     """PX4 (mavlink_receiver.cpp): the first sender becomes the partner for good; later
@@ -244,8 +247,8 @@ def test_a_link_keeps_its_first_partner_and_reads_what_others_send() -> None:
                 (info,) = fleet.infos
                 vehicle = ("127.0.0.2", info.local_port)
                 first.send_heartbeat(vehicle)
-                got = await recv_until(first, lambda m: m.get_type() == "HEARTBEAT", 5)
-                assert any(m.get_type() == "HEARTBEAT" for m in got)
+                got = await recv_until(first, is_heartbeat, 5)
+                assert any(map(is_heartbeat, got))
                 # A second ground station's command is executed, and its ACK (addressed
                 # to system 254) goes to the partner, not back to the second one.
                 second.sock.sendto(command_long(second, 512, 148), vehicle)  # REQUEST_MESSAGE
@@ -256,8 +259,8 @@ def test_a_link_keeps_its_first_partner_and_reads_what_others_send() -> None:
                 # heartbeat from the first proves the vehicle is still sending.
                 second.send_heartbeat(vehicle)
                 gcs.pending()  # what left before the partner was taken
-                await recv_until(first, lambda m: m.get_type() == "HEARTBEAT", 5)
-                await recv_until(first, lambda m: m.get_type() == "HEARTBEAT", 5)
+                await recv_until(first, is_heartbeat, 5)
+                await recv_until(first, is_heartbeat, 5)
                 assert second.pending() == [] and gcs.pending() == []
                 assert fleet.endpoints[0].remote == ("127.0.0.3", first.port)
         finally:
@@ -281,7 +284,7 @@ def test_a_preset_partner_on_another_host_is_kept_for_three_seconds() -> None:
                 (info,) = fleet.infos
                 vehicle = ("127.0.0.1", info.local_port)
                 caller.sock.sendto(command_long(caller, 512, 148), vehicle)
-                early = await recv_until(preset, lambda m: m.get_type() == "HEARTBEAT", 5)
+                early = await recv_until(preset, is_heartbeat, 5)
                 sent_at = fleet.clock.now()
                 assert sent_at < 3.0  # the command went out while the partner was preset
                 assert fleet.core(1).stats.received == 0  # dropped unread
@@ -289,8 +292,8 @@ def test_a_preset_partner_on_another_host_is_kept_for_three_seconds() -> None:
                 while fleet.clock.now() < 3.0:
                     await asyncio.sleep(0.05)
                 caller.send_heartbeat(vehicle)
-                got = await recv_until(caller, lambda m: m.get_type() == "HEARTBEAT", 5)
-                assert any(m.get_type() == "HEARTBEAT" for m in got)
+                got = await recv_until(caller, is_heartbeat, 5)
+                assert any(map(is_heartbeat, got))
                 assert fleet.endpoints[0].remote == ("127.0.0.3", caller.port)
                 assert fleet.core(1).stats.received == 1
         finally:
@@ -327,7 +330,7 @@ def test_the_gcs_link_shows_every_vehicle_on_one_port_and_keeps_its_own_replies(
                                                               one.gcs_link_local_port))
                 got = await recv_until(qgc, lambda m: is_ack(m) and m.get_srcSystem() == 1, 5)
                 assert [a.command for a in got if is_ack(a)] == [512]
-                on_api = await recv_until(api1, lambda m: m.get_type() == "HEARTBEAT", 5)
+                on_api = await recv_until(api1, is_heartbeat, 5)
                 assert not [m for m in on_api + api1.pending() if is_ack(m)]
         finally:
             for listener in (api1, api2, qgc):
