@@ -134,6 +134,9 @@ def test_repair_covers_then_gives_leftovers_their_best_marginal_gain() -> None:
     assert complete_assignment(pb, {}) == {1: 10, 2: 20, 3: 20, 4: 10}
     # A leftover keeps the task the auction gave it when it can reach it.
     assert complete_assignment(pb, {4: 20}) == {1: 10, 2: 20, 3: 20, 4: 20}
+    # U3, left over, keeps the auction's T10 although T20 would gain more; U4
+    # then weighs T10 at 100 * 0.5 * (0.1 * 0.28) - 1 = 0.4 against T20 at 15.
+    assert complete_assignment(pb, {1: 10, 2: 20, 3: 10}) == {1: 10, 2: 20, 3: 10, 4: 20}
     # An unreachable task in the partial assignment is not kept.
     assert complete_assignment(pb, {1: 20, 2: 10}) == {1: 10, 2: 20, 3: 20, 4: 10}
 
@@ -157,7 +160,7 @@ def test_repair_tie_goes_to_the_higher_ranked_task() -> None:
 
 def test_repair_without_a_cover_is_an_allocation_error() -> None:
     pb = make((1, 2), {10: (U, 100), 20: (G, 40)}, {1: 0.5, 2: 0.5}, {(1, 10): 0.1, (2, 10): 0.1})
-    with pytest.raises(AllocationError, match="no assignment covers every kept task"):
+    with pytest.raises(AllocationError, match=r"^no assignment covers every kept task$"):
         complete_assignment(pb, {})
 
 
@@ -179,6 +182,11 @@ def test_dynamic_auction_two_rounds_by_hand() -> None:
     assert dict(res.assignment) == {1: 10, 2: 20}
     assert (res.rounds, res.converged, res.method) == (2, True, "dynamic_benefit_auction")
     assert res.objective == pytest.approx(100 * 0.5 + 40 * 0.5)
+
+
+def test_two_rounds_fit_a_cap_of_two() -> None:
+    res = benefit_auction(two_round_problem(max_rounds=2))
+    assert (dict(res.assignment), res.rounds, res.converged) == ({1: 10, 2: 20}, 2, True)
 
 
 def test_traditional_auction_two_rounds_by_hand() -> None:
@@ -226,6 +234,13 @@ def test_consensus_two_rounds_by_hand() -> None:
     assert dict(res.assignment) == {1: 20, 2: 10}
     assert (res.rounds, res.converged, res.method) == (2, True, "consensus_auction")
     assert res.objective == pytest.approx(100 * 0.5 + 40 * 0.5)
+
+
+def test_consensus_winner_with_the_lower_id_leaves_the_others_bidding() -> None:
+    # As above with the levels swapped: U1 wins T10, U2 still bids in round 2.
+    res = consensus_auction(two_round_problem(level={1: 2, 2: 0}))
+    assert dict(res.assignment) == {1: 10, 2: 20}
+    assert (res.rounds, res.converged) == (2, True)
 
 
 def test_consensus_repair_is_reported() -> None:
