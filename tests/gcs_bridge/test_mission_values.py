@@ -322,3 +322,56 @@ def test_verified_upload_compares_with_the_given_rule_from_the_given_item() -> N
     assert out is not None and isinstance(out.error, MissionVerifyError) and out.error.seq == 1
     out = run_upload(same=lambda s, g: s.x == g.x)
     assert out is not None and isinstance(out.error, MissionVerifyError) and out.error.seq == 0
+
+
+def test_every_param_and_z_is_float32_and_the_limits_are_inclusive() -> None:
+    it = MissionItem(param1=0.1, param2=0.2, param3=0.3, param4=0.4, z=0.5 + 2**-40)
+    assert (it.param1, it.param2, it.param3, it.param4, it.z) == (
+        f32(0.1), f32(0.2), f32(0.3), f32(0.4), 0.5)
+    assert it.param3 != 0.3 and it.param4 != 0.4
+    edge = MissionItem(command=0, frame=0, x=-(2**31), y=-(2**31))
+    assert (edge.command, edge.frame, edge.x, edge.y) == (0, 0, -(2**31), -(2**31))
+    with pytest.raises(ValueError, match=r"^bad command/frame 65536/6$"):
+        MissionItem(command=65536)
+    with pytest.raises(ValueError, match=r"^x/y out of int32 range: 0, 2147483648$"):
+        MissionItem(y=2**31)
+
+
+def test_compare_missions_from_item_zero_by_default_with_exact_texts() -> None:
+    a, b = [MissionItem(x=1), MissionItem(x=2)], [MissionItem(x=9), MissionItem(x=2)]
+    err = compare_missions(a, b)
+    assert err is not None and err.seq == 0
+    text = "readback differs at item count: sent 2, vehicle has 1"
+    assert str(compare_missions(a, a[:1])) == text
+
+
+def test_busy_and_failed_outcomes_name_their_operation() -> None:
+    from gcs_bridge.mavlink.mission import MissionBusyError, Operation
+
+    c = MissionClient(5, config=MissionConfig(retries=0, transfer_retries=0))
+    c.download(0.0)
+    with pytest.raises(MissionBusyError, match=r"^a mission download is already running on "
+                       r"system 5$"):
+        c.upload([MissionItem()], 0.0)
+    c.handle_timer(2.0)
+    out = c.poll()
+    assert out is not None and out.operation is Operation.DOWNLOAD and out.items is None
+    c.upload([MissionItem()], 3.0, verify=True)
+    c.receive(from_vehicle(msg("MISSION_REQUEST_INT", target_system=255, seq=0), 5), 3.1)
+    c.receive(from_vehicle(msg("MISSION_ACK", target_system=255, type=0), 5), 3.2)
+    c.receive(from_vehicle(msg("MISSION_COUNT", target_system=255, count=1), 5), 3.3)
+    c.receive(from_vehicle(MissionItem().to_message(0, 255, 190, 0), 5), 3.4)
+    out = c.poll()
+    assert out is not None and out.ok and out.verified and out.operation is Operation.UPLOAD
+
+
+def test_download_accepts_legacy_float_items() -> None:
+    c = MissionClient(1)
+    c.download(0.0)
+    c.receive(from_vehicle(msg("MISSION_COUNT", target_system=255, count=1)), 0.1)
+    legacy = msg("MISSION_ITEM", target_system=255, seq=0, frame=3, command=16, current=0,
+                 autocontinue=1, param1=0, param2=0, param3=0, param4=0, x=47.5, y=8.25, z=9.0)
+    c.receive(from_vehicle(legacy), 0.2)
+    out = c.poll()
+    assert out is not None and out.ok
+    assert out.items == (MissionItem(x=475000000, y=82500000, z=9.0, frame=3),)
