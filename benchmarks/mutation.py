@@ -226,6 +226,52 @@ _MISSION_EQ: list[tuple[str, str, str, str]] = [
     ("MissionClient.handle_timer", '}.get(self._phase, "a reply")',
      '}.get(self._phase, "A REPLY")', _NO_REPLY),
 ]
+_STRICT = "the zipped sequences always have the same length (checked or fixed-size)"
+_ZIP_CMP = "for seq, (a, b) in enumerate(zip(sent, got, strict=True)):"
+_ZIP_EQ = ("for a, b in zip((*self.params, self.z), (*other.params, other.z), strict=True)")
+_SEND_RESETS = "the next step's _send_step(reset=True) sets the count to 0 before any timer"
+_HAS_FIELD = (
+    "every MISSION_* message has the field; any other message is ignored whatever the default"
+)
+_MISSION_EQ += [
+    ("compare_missions", _ZIP_CMP, _ZIP_CMP.replace("strict=True", "strict=None"), _STRICT),
+    ("compare_missions", _ZIP_CMP, _ZIP_CMP.replace("strict=True", "strict=False"), _STRICT),
+    ("compare_missions", _ZIP_CMP, _ZIP_CMP.replace("strict=True", ""), _STRICT),
+    ("MissionItem.__eq__", _ZIP_EQ, _ZIP_EQ.replace("strict=True", "strict=None"), _STRICT),
+    ("MissionItem.__eq__", _ZIP_EQ, _ZIP_EQ.replace("strict=True", "strict=False"), _STRICT),
+    ("MissionItem.__eq__", _ZIP_EQ, _ZIP_EQ.replace("strict=True", ""), _STRICT),
+    ("MissionItem.__post_init__", "strict=True):", "strict=None):", _STRICT),
+    ("MissionItem.__post_init__", "strict=True):", "strict=False):", _STRICT),
+    ("MissionItem.__post_init__", "strict=True):", "):", _STRICT),
+    ("MissionItem.__hash__", "return hash(self._key())", "return hash(None)",
+     "a constant hash is still consistent with __eq__; only dict and set speed change"),
+    ("MissionClient._begin", "self._attempts = 0", "self._attempts = None", _SEND_RESETS),
+    ("MissionClient._begin", "self._attempts = 0", "self._attempts = 1", _SEND_RESETS),
+    ("MissionClient._on_count", "self._attempts = 0", "self._attempts = None", _SEND_RESETS),
+    ("MissionClient._on_count", "self._attempts = 0", "self._attempts = 1", _SEND_RESETS),
+    ("MissionClient._on_item", "self._attempts = 0", "self._attempts = None", _SEND_RESETS),
+    ("MissionClient._on_item", "self._attempts = 0", "self._attempts = 1", _SEND_RESETS),
+    ("MissionClient._begin", "self._accepted_at = None", 'self._accepted_at = ""',
+     "read only after _finish_write has set it"),
+    ("MissionClient._done", "self._last_sent = None", 'self._last_sent = ""',
+     "_done also clears the timer, and handle_timer returns on no timer first"),
+    ("MissionClient._on_count", "self._finish_download(now)", "self._finish_download(None)",
+     "_finish_download does not use `now`"),
+    ("MissionClient._on_item", "self._finish_download(now)", "self._finish_download(None)",
+     "_finish_download does not use `now`"),
+    ("MissionClient._from_target", 'tgt = getattr(m, "target_system", 0)',
+     'tgt = getattr(m, "target_system", None)', _HAS_FIELD),
+    ("MissionClient._from_target", 'tgt = getattr(m, "target_system", 0)',
+     'tgt = getattr(m, "target_system", )', _HAS_FIELD),
+    ("MissionClient._from_target", 'tgt = getattr(m, "target_system", 0)',
+     'tgt = getattr(m, "target_system", 1)', _HAS_FIELD),
+    ("MissionClient.receive",
+     'if getattr(m, "mission_type", self.mission_type) != self.mission_type:',
+     'if getattr(m, "mission_type", None) != self.mission_type:', _HAS_FIELD),
+    ("MissionClient.receive",
+     'if getattr(m, "mission_type", self.mission_type) != self.mission_type:',
+     'if getattr(m, "mission_type", ) != self.mission_type:', _HAS_FIELD),
+]
 EQUIVALENT.update({(_MI, f, b, a): why for f, b, a, why in _MISSION_EQ})
 
 
