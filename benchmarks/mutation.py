@@ -68,7 +68,7 @@ TARGETS = (
         "sitl_mission",
         "sitl_mock/mission.py",
         ("tests/sitl_mock/test_mission.py", "tests/sitl_mock/test_px4_mission.py",
-         "tests/sitl_mock/test_ap_mission.py", "tests/sitl_mock/test_mut_*.py"),
+         "tests/sitl_mock/test_ap_mission.py", "tests/sitl_mock/test_mut_mission.py"),
     ),
 )
 
