@@ -399,7 +399,13 @@ class AsyncMesh:
             except Exception:  # closing anyway; the session close is what matters
                 log.debug("undeclare failed", exc_info=True)
         self._subs.clear()
-        await asyncio.to_thread(session.close)
+        try:
+            await asyncio.to_thread(session.close)
+        except zenoh.ZError as exc:
+            # Zenoh gives up closing after its own timeout when links are lossy
+            # (TCP retransmitting under 20 % kernel loss): the session is being
+            # dropped either way, so a slow goodbye is not the run's failure.
+            log.warning("Zenoh session close: %s", str(exc).split(" at /", 1)[0])
 
     def peers(self) -> list[str]:
         """Zenoh ids of the peers this session is connected to."""
