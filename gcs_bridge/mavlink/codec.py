@@ -120,19 +120,36 @@ def whole_frames(data: bytes) -> list[bytes] | None:
     return frames
 
 
-def decode_datagram(mav: Any, data: bytes) -> tuple[list[MavMessage], int]:
+def reset_parser(mav: Any) -> None:
+    """Forget a partial frame pymavlink's parser holds (its own state, reset)."""
+    mav.buf = bytearray()
+    mav.buf_index = 0
+    mav.expected_length = mavlink2.HEADER_LEN_V1 + 2
+    mav.have_prefix_error = False
+
+
+def decode_datagram(
+    mav: Any, data: bytes, *, datagram: bool = True
+) -> tuple[list[MavMessage], int]:
     """Accepted messages of one datagram (see `accepted`) and how many were dropped.
 
     Whole MAVLink 2 frames go straight to `mav.decode`, which checks the CRC and
     the signature as `parse_buffer` would: the byte-by-byte parser is about 40 %
     of the decoding time and is needed only for streams and broken input, which
-    still take it (also while the parser holds a partial frame).
+    still take it (also while the parser holds a partial frame). A datagram
+    holds whole frames, so a partial frame left at its end is garbage and is
+    dropped with it: kept, it would swallow the next datagram's first frame.
+    With `datagram=False` (a serial or TCP stream) the parser keeps it for the
+    next chunk.
     """
     frames = whole_frames(data) if mav.buf_len() == 0 else None
     if frames is None:
         parsed = mav.parse_buffer(data) or []
         good = accepted(parsed)
         dropped = len(parsed) - len(good) + (1 if data and not parsed else 0)
+        if datagram and mav.buf_len() > 0:
+            reset_parser(mav)
+            dropped += 1 if parsed else 0  # counted once when nothing else was found
         return good, dropped
     good, dropped = [], 0
     # The dialect module of this codec (mavutil picks its own): its MAVError.

@@ -256,7 +256,8 @@ class MavlinkAdapter:
         return bytes(data)
 
     def _decode(self, data: bytes) -> list[MavMessage]:
-        return decode_datagram(self.conn.mav, data)[0]
+        # UDP reads are datagrams; serial and TCP reads are pieces of a stream.
+        return decode_datagram(self.conn.mav, data, datagram=self._udp is not None)[0]
 
     def receive_all(self) -> list[MavMessage]:
         out: list[MavMessage] = []

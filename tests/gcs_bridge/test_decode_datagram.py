@@ -60,7 +60,8 @@ def reference(data: bytes, key: bytes | None = None) -> tuple[list[tuple[Any, ..
 
 
 def fast(data: bytes, key: bytes | None = None) -> tuple[list[tuple[Any, ...]], int]:
-    good, dropped = decode_datagram(codec(key), data)
+    # As a stream (the parser may keep a partial frame): what pymavlink gives.
+    good, dropped = decode_datagram(codec(key), data, datagram=False)
     return summary(good), dropped
 
 
@@ -111,9 +112,24 @@ def test_an_unknown_incompat_flag_is_dropped_even_with_a_good_checksum() -> None
 def test_a_parser_holding_part_of_a_frame_is_not_bypassed() -> None:
     a, b = frames(2)
     mav = codec()
-    assert decode_datagram(mav, a[:5])[0] == []  # a stream chunk: buffered
-    good, _ = decode_datagram(mav, a[5:] + b)  # whole frames, but the parser holds a's head
+    assert decode_datagram(mav, a[:5], datagram=False)[0] == []  # a stream chunk: buffered
+    # whole frames, but the parser holds a's head
+    good, _ = decode_datagram(mav, a[5:] + b, datagram=False)
     assert [m.get_seq() for m in good] == [0, 1]
+
+
+def test_a_datagram_cut_short_does_not_swallow_the_next_one() -> None:
+    """A datagram is whole frames: what is left of a cut one is dropped with it
+    (pymavlink's stream parser would keep it and lose the next datagram's frame)."""
+    a, b = frames(2)
+    for cut in (b"\xfd", a[:7], a[:-1]):
+        mav = codec()
+        assert decode_datagram(mav, cut) == ([], 1)
+        good, dropped = decode_datagram(mav, b)
+        assert [m.get_seq() for m in good] == [1] and dropped == 0
+        stream = codec()
+        stream.parse_buffer(cut)
+        assert [m.get_seq() for m in accepted(stream.parse_buffer(b) or [])] != [1]
 
 
 @settings(max_examples=300, deadline=None)

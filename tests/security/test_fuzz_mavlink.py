@@ -129,3 +129,10 @@ def test_hypothesis_streams(chunks: list[bytes]) -> None:
         core.receive(data, 0.01 * k)
         for m in bridge.decode(data):
             session.receive(m, 0.01 * k)
+    # Whatever came before, both sides still parse the next well-formed frame: the
+    # vehicle answers a mission list request, and the bridge decodes that answer.
+    now = 0.01 * len(chunks)
+    ask = msg("MISSION_REQUEST_LIST", target_system=1, target_component=1, mission_type=0)
+    replies = [m for f in core.receive(bridge.encode(ask), now) for m in bridge.decode(f)]
+    assert [m.get_type() for m in replies] == ["MISSION_COUNT"]
+    assert replies[0].count == 0 and replies[0].get_srcSystem() == 1
