@@ -68,7 +68,8 @@ TARGETS = (
         "sitl_mission",
         "sitl_mock/mission.py",
         ("tests/sitl_mock/test_mission.py", "tests/sitl_mock/test_px4_mission.py",
-         "tests/sitl_mock/test_ap_mission.py", "tests/sitl_mock/test_mut_mission.py"),
+         "tests/sitl_mock/test_ap_mission.py", "tests/sitl_mock/test_mut_mission.py",
+         "tests/sitl_mock/test_mut_mission2.py"),
     ),
 )
 
@@ -326,6 +327,84 @@ _ENVELOPE_EQ: list[tuple[str, str, str, str]] = [
      "magic, version = _HEADER.unpack_from(buf, )", "unpack_from's offset defaults to 0"),
 ]
 EQUIVALENT.update({(_EN, f, b, a): why for f, b, a, why in _ENVELOPE_EQ})
+
+
+_SM = "sitl_mock/mission.py"
+_CI = "n = int(value) if math.isfinite(value) and abs(value) < 2**31 else -(2**31)"
+_CI_WHY = (
+    "callers pass 16 or 32 bits, and 2**31 and -(2**31) are equal modulo 2**16 and 2**32: "
+    "the masked result is the same"
+)
+_ROI = "roi_mode = _c_int(item.param1, 32, True)"
+_ROI_WHY = (
+    "roi_mode is only tested for membership in ROI_MODES_GLOBAL / _MISSION (0..4); signed and "
+    "unsigned differ only when the low 32 bits are >= 2**31, in neither set either way"
+)
+_YAW = "if math.isfinite(rad) and not 0.0 <= rad < two_pi:"
+_NONE_SIGNED = "signed=None is falsy, the same as the original's False"
+_IDLE = (
+    "_state is only read as `self._state is _State.RECEIVING`: None and IDLE are both not "
+    "RECEIVING"
+)
+_UNREAD = (
+    "read only while receiving, and _on_count sets it before an upload starts receiving "
+    "(handle_timer, _on_item and _fail cannot run an upload before that)"
+)
+_LAST = "compared by == with a (partner, count, type) tuple: \"\" matches no tuple, as None"
+_SITL_EQ: list[tuple[str, str, str, str]] = [
+    ("_c_int", _CI, _CI.replace("abs(value) < 2**31", "abs(value) <= 2**31"), _CI_WHY),
+    ("_c_int", _CI, _CI.replace("else -(2**31)", "else +(2**31)"), _CI_WHY),
+    ("_round", "r = math.floor(v + 0.5) if v >= 0 else -math.floor(-v + 0.5)",
+     "r = math.floor(v + 0.5) if v > 0 else -math.floor(-v + 0.5)",
+     "differs only for v == 0 (or -0.0), where -floor(-v + 0.5) is 0 too"),
+    ("_yaw_deg", _YAW, _YAW.replace("0.0 <= rad", "1.0 <= rad"),
+     "for rad in [0, 1) the wrap subtracts two_pi * floor(rad / two_pi) = 0: rad unchanged"),
+    ("_yaw_deg", _YAW, _YAW.replace("0.0 <= rad", "0.0 < rad"),
+     "differs only for rad == +-0.0, which the wrap leaves as it is (minus two_pi * 0)"),
+    ("check_item", _ROI, _ROI.replace("32, True", "32, None"), _ROI_WHY),
+    ("check_item", _ROI, _ROI.replace("32, True", "32, False"), _ROI_WHY),
+    ("check_item", _ROI, _ROI.replace("32, True", "33, True"),
+     "the first line of _c_int gives |n| < 2**31 or n = -(2**31); sign-extended from 33 bits "
+     "it is the same n as from 32 bits"),
+    ("check_item", "if c in FENCE_POLYGON and _c_int(f32(item.param1 + 0.5), 16, False) < 3:",
+     "if c in FENCE_POLYGON and _c_int(f32(item.param1 + 0.5), 16, None) < 3:", _NONE_SIGNED),
+    ("px4_readback",
+     "params = (float(_c_int(p1, 16, True)), float(_c_int(p2, 16, False)), *params[2:])",
+     "params = (float(_c_int(p1, 16, True)), float(_c_int(p2, 16, None)), *params[2:])",
+     _NONE_SIGNED),
+    ("px4_readback",
+     "params = (0.0, float(_c_int(p2, 16, False)), 0.0, _yaw_deg(p4))  # land_precision",
+     "params = (0.0, float(_c_int(p2, 16, None)), 0.0, _yaw_deg(p4))  # land_precision",
+     _NONE_SIGNED),
+    ("px4_readback",
+     "params = (float(_c_int(f32(p1 + 0.5), 16, False)), 0.0, 0.0, 0.0)  # vertex_count",
+     "params = (float(_c_int(f32(p1 + 0.5), 16, None)), 0.0, 0.0, 0.0)  # vertex_count",
+     _NONE_SIGNED),
+    *[(f, "self._state = _State.IDLE", "self._state = None", _IDLE)
+      for f in ("MissionServer.__init__", "MissionServer._fail", "MissionServer._on_clear",
+                "MissionServer._on_count", "MissionServer._on_item")],
+    *[("MissionServer.__init__", b, a, _UNREAD) for b, a in (
+        ("self._partner = (0, 0)", "self._partner = None"),
+        ("self._partner = (0, 0)", "self._partner = (1, 0)"),
+        ("self._partner = (0, 0)", "self._partner = (0, 1)"),
+        ("self._type = MAV_MISSION_TYPE_MISSION", "self._type = None"),
+        ("self._count = 0", "self._count = None"),
+        ("self._count = 0", "self._count = 1"),
+        ("self._expected = 0", "self._expected = None"),
+        ("self._expected = 0", "self._expected = 1"),
+        ("self._received: list[MissionItem] = []", "self._received: list[MissionItem] = None"),
+        ("self._tries = 0", "self._tries = None"),
+        ("self._tries = 0", "self._tries = 1"),
+    )],
+    ("MissionServer.__init__",
+     "self._last_done: tuple[tuple[int, int], int, int] | None = None  # partner, count, type",
+     'self._last_done: tuple[tuple[int, int], int, int] | None = ""  # partner, count, type',
+     _LAST),
+    ("MissionServer._on_count", "self._last_done = None", 'self._last_done = ""', _LAST),
+    ("MissionServer._fail", "self._received = []", "self._received = None",
+     "not read again before _on_count assigns [] at the start of the next upload"),
+]
+EQUIVALENT.update({(_SM, f, b, a): why for f, b, a, why in _SITL_EQ})
 
 
 def _tracked_files() -> list[str]:
