@@ -139,10 +139,8 @@ def _session(base: int, n_items: int, reps: int, seed: int, lossy: float,
 def _ours(adapter: MavlinkAdapter, items: list[MissionItem], dialect: Dialect) -> bool:
     # What `uav-replan upload --verify` does: the readback compared as the vehicle
     # stores items, from its first flown item.
-    s = adapter._need_session()
-    s.mission.upload(items, adapter.clock(), verify=True, verify_from=dialect.first_seq,
-                     same=dialect.same)
-    return adapter.run_until(s.mission.poll, 300).ok
+    return adapter.upload(items, verify=True, verify_from=dialect.first_seq, same=dialect.same,
+                          timeout_s=300).ok
 
 
 def _mavsdk(raw: Any, mission_raw: Any, items: list[MissionItem], first: int) -> bool:

@@ -385,10 +385,11 @@ class MavlinkAdapter:
         *,
         verify: bool = False,
         verify_from: int = 0,
+        same: Callable[[MissionItem, MissionItem], bool] | None = None,
         timeout_s: float = 120.0,
     ) -> TransferOutcome:
         s = self._need_session()
-        s.mission.upload(items, self.clock(), verify=verify, verify_from=verify_from)
+        s.mission.upload(items, self.clock(), verify=verify, verify_from=verify_from, same=same)
         return self.run_until(s.mission.poll, timeout_s)
 
     def download(self, timeout_s: float = 120.0) -> TransferOutcome:
