@@ -174,6 +174,7 @@ class RequestSent(Event):
     name = "request_sent"
     circle: tuple[int, ...]
     task: int | None
+    orphans: tuple[int, ...] = ()  # lost UAVs' tasks this request speaks for
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -236,6 +237,21 @@ class SessionClosed(Event):
 class CentreLost(Event):
     name = "centre_lost"
     centre: int
+
+
+@dataclass(frozen=True, kw_only=True)
+class OrphanFound(Event):
+    """A task nobody alive flies: its holder fell silent, never took it up, or
+    its vehicle did not take the mission. This agent requests it again."""
+
+    name = "orphan"
+    task: int
+    holder: int
+    reason: str  # "silent", "not taken", "mission refused"
+
+    @property
+    def label(self) -> str:
+        return f"orphan T{self.task} of U{self.holder} ({self.reason})"
 
 
 # --- the closed loop's processes (runner) ----------------------------------------------

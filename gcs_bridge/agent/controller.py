@@ -216,7 +216,12 @@ class VehicleController:
         # What the protocol is told: None until the link is up.
         self.own: OwnState | None = None
         self._last_item = -1
-        self._old: tuple[tuple[Point, ...], int] = ((), -1)  # restored when a new upload fails
+        # restored when a new upload fails: task, path, last item
+        self._old: tuple[int | None, tuple[Point, ...], int] = (None, (), -1)
+        # A task given to this UAV that its vehicle did not take: the protocol
+        # has it flown by another. After a failed mission the UAV takes no new task.
+        self._lost_task: int | None = None
+        self._refused = False
         self._waiting: deque[Action] = deque()  # allocations that came while busy
         self._pending: list[MissionItem] | None = None  # to upload once the vehicle holds
         self._start_acked: float | None = None  # initial start acknowledged, not yet armed
@@ -260,8 +265,11 @@ class VehicleController:
         self._dirty = False
         own = replace(
             self.own,
-            task=None if self.phase is Flight.EXITED else self.task,
+            task=None if self.phase in OVER else self.task,
             velocity=self._motion.velocity(),
+            reached=self.phase is Flight.REACHED,
+            lost_task=self._lost_task,
+            takes_new=self.phase not in OVER and not self._refused,
         )
         self.own = own
         if own == self._told:
@@ -286,6 +294,8 @@ class VehicleController:
         nxt = FLIGHT[self.phase].get(inp)
         if nxt is None:
             raise FlightError(f"U{self.uav_id}: {inp.value!r} in {self.phase.value}")
+        if nxt is Flight.FAILED:
+            self._lost_task = self.task  # never flown: another must take it
         self.phase = nxt
         self._dirty = True
 
@@ -453,7 +463,7 @@ class VehicleController:
     def _upload(self, task: int, path: tuple[Point, ...], now: float) -> None:
         """Start the upload of a mission to `task` (the initial one from the ground)."""
         initial = self.phase in (Flight.WAIT_LINK, Flight.IDLE)
-        self._old = (self.path, self._last_item)
+        self._old = (self.task, self.path, self._last_item)
         self.task, self.path = task, path
         # The predicted position jumps to the new path: that jump is not
         # motion, and neighbours would carry it forward for a whole window.
@@ -503,16 +513,18 @@ class VehicleController:
         self.session.commands.submit(self.dialect.start(initial), now)
 
     def _keep_old(self) -> None:
-        """A new mission did not go up and the old one flies on."""
+        """A new mission did not go up and the old one flies on: the bridge
+        says so, and the new task is lost to this UAV (another must fly it)."""
         self._go(Input.REFUSED)
-        self.path, self._last_item = self._old
+        self._lost_task, self._refused = self.task, True
+        self.task, self.path, self._last_item = self._old
         self._motion = Motion()
 
     def _abandon(self, now: float) -> None:
         """A vehicle that rewrites its mission in place holds and will not fly
         what it stores: it is sent home, its task left undone."""
         self._go(Input.LOST_MISSION)
-        self.task = None
+        self._lost_task, self.task = self.task, None
         self.session.commands.submit(self.dialect.exit(land=False), now)
         self._event(Exited(at=now))
 

@@ -59,6 +59,11 @@ class PeerMonitor:
             self._token_dead.discard(peer)
             self._last[peer] = max(now, self._last.get(peer, now))
             return self._mark_up(peer, "token", now)
+        if peer not in self._up and peer in self._last and peer not in self._token_dead:
+            # Down by timeout already, and now its process is known to be gone
+            # (a frozen peer's lease ran out): said once more, with that reason.
+            self._token_dead.add(peer)
+            return [PeerEvent(peer, PeerState.DOWN, "token_deleted", now)]
         self._token_dead.add(peer)
         return self._mark_down(peer, "token_deleted", now)
 

@@ -60,6 +60,9 @@ class MemberState(msgspec.Struct, frozen=True):
 class Beacon(_Message, frozen=True, tag="beacon"):
     state: MemberState
     vel: tuple[float, float]  # of the evaluation position, metres per second of the agent clock
+    # At its task's last waypoint: the task is done, and is nobody's to take
+    # over when this UAV falls silent.
+    reached: bool = False
 
 
 class Request(_Message, frozen=True, tag="request"):
@@ -71,6 +74,14 @@ class Request(_Message, frozen=True, tag="request"):
     # A copy sent again for those who missed it: it joins a collection, or
     # starts one, but is never kept for a next epoch (it is not a new fault).
     again: bool = False
+    # Tasks whose holder was lost after an allocation (it fell silent, or its
+    # vehicle did not take the mission): the requester speaks for them, and
+    # the subsystem allocates them with its members' own tasks.
+    orphans: tuple[tuple[int, int], ...] = ()  # (task, its lost holder)
+
+    @property
+    def orphan_tasks(self) -> tuple[int, ...]:
+        return tuple(t for t, _ in self.orphans)
 
 
 class Join(_Message, frozen=True, tag="join"):

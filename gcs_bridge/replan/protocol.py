@@ -46,6 +46,15 @@ again on the living requests. Every wait is bounded; a session that times out
 falls back to the current missions. A fault during a session is handled by a
 new session afterwards (a new epoch), never mixed into the running one.
 
+Recovery after the allocation: a task whose holder is lost (its token
+gone, or silent where it should be heard), never shows it in its beacons
+within `handover_s`, or reports that its vehicle did not take the mission
+(`OwnState.lost_task`) is an orphan. What the holder had is taken from the
+newest knowledge: an allocation we computed, INPUTS we heard, its beacons.
+The agents that noticed ask for it in a REQUEST's `orphans`, in turns by id
+so that one asks; the division gives each orphan to one subsystem
+(`orphan_owners`), whose roster lists it with the members' tasks.
+
 A session's phases and the moves between them are one table
 (`gcs_bridge.replan.session`: `NEXT_PHASES`, with each phase's deadline and
 resend rule in `TIMING`); a move the table does not allow is a bug here and
@@ -70,6 +79,7 @@ from gcs_bridge.events import (
     DecisionAdopted,
     Event,
     FaultDetected,
+    OrphanFound,
     RequestSent,
     SessionClosed,
     SubsystemChosen,
@@ -101,11 +111,21 @@ from gcs_bridge.replan.messages import (
 )
 from gcs_bridge.replan.neighbours import NeighbourTable
 from gcs_bridge.replan.session import NEXT_PHASES, TIMING, Phase, ProtocolStateError, Session
-from planners.division import Topology, divide
-from planners.model import FaultType, Level, PathEstimate, Point, Scenario, Task
+from planners.division import Subsystem, Topology, divide
+from planners.model import FaultType, Level, PathEstimate, Point, Scenario, Task, distance
 from planners.pipeline import Estimator, path_cost_raw
 
 log = logging.getLogger(__name__)
+
+# Session outcomes in which this agent computed (or was sent) an allocation.
+ALLOCATED = frozenset(
+    {"allocated", "confirmed", "partially_confirmed", "decided", "decided_partially"}
+)
+# A peer that went down this long after we last heard it had left us anyway:
+# its task is not ours to speak for.
+SILENT_MAX_S = 10.0
+# A silent peer counts as lost only if it should be heard: well inside R.
+HEAR_MARGIN = 0.8
 
 
 @dataclass(frozen=True)
@@ -125,6 +145,23 @@ class OwnState:
     # a message before its battery says how little range is left, and the
     # task must be judged again against that range.
     cause: str = "none"
+    reached: bool = False  # at its task's last waypoint: the task is done
+    # A task an allocation gave this UAV that its vehicle did not take (the
+    # upload failed or was refused, or the start failed): another must fly it.
+    lost_task: int | None = None
+    # False once a mission failed or the flight is over: this UAV estimates
+    # only the task it flies, so no allocation gives it another.
+    takes_new: bool = True
+
+
+@dataclass(frozen=True)
+class Known:
+    """What another UAV holds, as far as this agent knows."""
+
+    task: int | None
+    allocated: bool  # from an allocation (ours, or INPUTS heard), not beacons alone
+    at: float  # when we learnt it
+    done: bool  # its beacons say it reached the task
 
 
 @dataclass(frozen=True)
@@ -147,6 +184,12 @@ class ProtocolConfig:
     # A neighbour counts in the circle only if it is within R now and still
     # is `link_horizon_s` later (see gcs_bridge.replan.neighbours).
     link_horizon_s: float = 1.0
+    # After an allocation, a member has this long to show its new task in its
+    # beacons (one upload, with retries on a lossy link); a member that falls
+    # silent or shows another task is taken for lost and its task requested
+    # again. At most `orphan_tries` epochs are started for one task.
+    handover_s: float = 6.0
+    orphan_tries: int = 3
 
     def scaled(self, k: float) -> ProtocolConfig:
         """Every wait (not the beacon period) times `k`: many agents sharing a
@@ -162,6 +205,7 @@ class ProtocolConfig:
             member_timeout_s=k * self.member_timeout_s,
             retry_s=k * self.retry_s,
             link_horizon_s=k * self.link_horizon_s,
+            handover_s=k * self.handover_s,
         )
 
 
@@ -232,6 +276,19 @@ class ReplanProtocol:
         self._my_request: Request | None = None
         self._last_ack: Ack | None = None  # to re-ack when our ack was lost
         self._flying: int | None = None  # the task our last allocation gave us
+        # Who holds which task, for the tasks of UAVs that are lost: each
+        # neighbour's from its beacons (task, reached, when heard), and what
+        # our allocations gave the others until their beacons show it.
+        self._holds: dict[int, tuple[int | None, bool, float]] = {}
+        self._handover: dict[int, tuple[int, float]] = {}  # uav -> (task, deadline)
+        # The last INPUTS heard that name each UAV (other subsystems' too, as
+        # relays bring them), and when: what it was given can be computed.
+        self._inputs_of: dict[int, tuple[Inputs, float]] = {}
+        self._computed: dict[Sid, dict[int, int | None]] = {}  # the last allocations known
+        # task -> (its lost holder, when to request it unless another has)
+        self._orphans: dict[int, tuple[int, float]] = {}
+        self._orphan_tries: Counter[int] = Counter()
+        self._lost_seen: int | None = None  # our own lost task, already reported
         self._send: list[Outgoing] = []
         self._actions: list[Action] = []
         self._events: list[Event] = []
@@ -244,22 +301,29 @@ class ReplanProtocol:
         self.own = own
         if first:
             self._beacon(now)
+        if own.lost_task is not None and own.lost_task != self._lost_seen:
+            self._lost_seen = own.lost_task
+            self._orphan(own.lost_task, self.uav_id, "mission refused", now, allocated=True)
         self._check_own(now)
         return self._flush()
 
     def next_timer(self) -> float | None:
         if self.own is None:
             return None
+        t = min((due for _, due in self._handover.values()), default=self._next_beacon)
         s = self.session
-        if s is None:
-            return self._next_beacon
-        return min(self._next_beacon, s.deadline, s.next_retry)
+        if s is None:  # orphans wait for no session of ours; one that closes requests them
+            return min(self._next_beacon, t, *(at for _, at in self._orphans.values()))
+
+        return min(self._next_beacon, t, s.deadline, s.next_retry)
 
     def on_timer(self, now: float) -> Output:
         if self.own is None:
             return Output()
         if now >= self._next_beacon:
             self._beacon(now)
+        self._check_handovers(now)
+        self._request_orphans(now)
         s = self.session
         if s is not None and now >= s.next_retry:
             self._retry(s, now)
@@ -272,6 +336,7 @@ class ReplanProtocol:
             self.down.discard(event.peer)
             return Output()
         self.down.add(event.peer)
+        self._peer_lost(event, now)  # before its last position is forgotten
         self.neighbours.forget(event.peer)
         s = self.session
         if self.own is None or s is None or s.sid is None:
@@ -343,13 +408,198 @@ class ReplanProtocol:
         return member_of(self.uav_id, self._own())
 
     def _beacon(self, now: float) -> None:
-        vx, vy = self._own().velocity
-        self._send.append(_out(Beacon(self.member_state(), (vx, vy)), relay=False))
+        own = self._own()
+        vx, vy = own.velocity
+        beacon = Beacon(self.member_state(), (vx, vy), reached=own.reached)
+        self._send.append(_out(beacon, relay=False))
         self._next_beacon = now + self.config.beacon_period_s
 
     def _on_beacon(self, d: Delivery, b: Beacon, now: float) -> None:
-        if d.envelope.hop == 0 and b.state.id == d.origin and b.state.pos is not None:
+        if d.envelope.hop != 0 or b.state.id != d.origin:
+            return
+        if b.state.pos is not None:
             self.neighbours.heard(d.origin, b.state.pos, b.vel, now)
+        self._holds[d.origin] = (b.state.task, b.reached, now)
+        due = self._handover.get(d.origin)
+        if due is not None and b.state.task == due[0]:
+            del self._handover[d.origin]  # it flies what the allocation gave it
+
+    # -- tasks whose holder is lost ---------------------------------------------------------
+
+    def _peer_lost(self, event: PeerEvent, now: float) -> None:
+        """A peer is down. If it held a task and was lost to us by silence,
+        not by flying out of range, its task is requested again.
+
+        Its token deleted means its process is gone. A timeout alone also
+        comes when a UAV flies out of radio range, so it counts only when
+        the peer's last beacon, carried forward at its velocity, puts it
+        within R of us now: a UAV that should be heard and is not.
+        """
+        peer = event.peer
+        if event.reason == "timeout" and not self._should_hear(peer, now):
+            return  # perhaps out of range; kept in case its token goes later
+        known = self._task_of(peer, now)
+        for table in (self._handover, self._holds, self._inputs_of):
+            table.pop(peer, None)
+        if known is not None and known.task is not None and not known.done:
+            self._orphan(known.task, peer, "silent", now, allocated=known.allocated)
+
+    def _task_of(self, uav: int, now: float) -> Known | None:
+        """What `uav` holds by our newest knowledge of it: an allocation we
+        computed (until its beacons show it), else INPUTS we heard when newer
+        than its beacons (we compute what they gave it), else its beacons;
+        None when we know nothing of it from the last `SILENT_MAX_S`."""
+        due = self._handover.get(uav)
+        if due is not None:
+            return Known(due[0], True, now, False)
+        held = self._holds.get(uav)
+        heard = self._inputs_of.get(uav)
+        if heard is not None and now - heard[1] <= SILENT_MAX_S and (
+            held is None or heard[1] > held[2]
+        ):
+            return Known(self._assignment(heard[0]).get(uav), True, heard[1], False)
+        if held is not None and now - held[2] <= SILENT_MAX_S:
+            return Known(held[0], False, held[2], held[1])
+        return None
+
+    def _assignment(self, inputs: Inputs) -> dict[int, int | None]:
+        """The assignment of `inputs`, as every member computes it (cached by session)."""
+        final = self._computed.get(inputs.sid)
+        if final is None:
+            final = allocate_inputs(inputs, self.scenario)[1]
+            self._remember(inputs.sid, final)
+        return final
+
+    def _remember(self, sid: Sid, final: dict[int, int | None]) -> None:
+        self._computed[sid] = final
+        while len(self._computed) > 16:
+            del self._computed[next(iter(self._computed))]
+
+    def _should_hear(self, peer: int, now: float) -> bool:
+        """Its last beacon, as sent and carried forward to now, is well inside
+        R of us (`HEAR_MARGIN`: a prediction seconds old is metres off)."""
+        links = self.scenario.links
+        if links is not None:
+            return peer in links.get(self.uav_id, frozenset())
+        heard = self.neighbours.last(peer)
+        if heard is None:
+            return False
+        near = HEAR_MARGIN * self.scenario.comm_radius_m
+        here = self._own().position
+        return distance(heard.position, here) <= near and distance(
+            heard.at_time(now), here) <= near
+
+    def _expect(self, assignment: dict[int, int | None], now: float) -> None:
+        """An allocation we computed: watch that the others take up their tasks."""
+        due = now + self.config.handover_s
+        for uav, task in assignment.items():
+            if uav != self.uav_id and task is not None:
+                self._handover[uav] = (task, due)
+
+    def _check_handovers(self, now: float) -> None:
+        """A member whose beacons, past the handover time, still show another
+        task never got its new one (it missed INPUTS, or it did not apply it)."""
+        for uav, (task, due) in list(self._handover.items()):
+            if now < due:
+                continue
+            del self._handover[uav]
+            held = self._holds.get(uav)
+            if held is not None and now - held[2] <= self.config.neighbour_timeout_s:
+                self._orphan(task, uav, "not taken", now, allocated=True)
+            # Not heard lately: out of our range, and not ours to judge.
+
+    def _flown_by_another(self, task: int, holder: int, now: float) -> bool:
+        """A living UAV other than `holder` has `task` (or has done it): ours,
+        by an allocation we know of, or by its fresh beacons."""
+        if holder != self.uav_id and task == self._own().task:
+            return True
+        fresh = self.config.neighbour_timeout_s
+        for uav in self._holds.keys() | self._handover.keys() | self._inputs_of.keys():
+            if uav in (holder, self.uav_id) or uav in self.down:
+                continue
+            known = self._task_of(uav, now)
+            if known is not None and known.task == task and (
+                known.allocated or now - known.at <= fresh
+            ):
+                return True
+        return False
+
+    def _orphan(
+        self, task: int, holder: int, reason: str, now: float, *, allocated: bool
+    ) -> None:
+        """`task` has no living holder that flies it: request it again.
+        `allocated`: we know it from an allocation we computed, not only from
+        the holder's beacons (which may predate that allocation)."""
+        if task in self._orphans or self._flown_by_another(task, holder, now):
+            return
+        if self._orphan_tries[task] >= self.config.orphan_tries:
+            return  # given up on (logged when it was)
+        log.info("U%d: T%d of U%d is orphaned (%s)", self.uav_id, task, holder, reason)
+        # Every neighbour of the lost UAV notices; the lowest id asks first,
+        # and the others only when they heard nobody ask for the holder within
+        # their turn. Those who know the holder's task from its beacons only
+        # wait a turn more, for those who computed its last allocation.
+        turn = 0
+        if holder != self.uav_id:
+            turn = self._proxy_rank(holder, now) + (0 if allocated else 1)
+        self._orphans[task] = (holder, now + turn * self.config.retry_s)
+        self._event(OrphanFound(at=now, task=task, holder=holder, reason=reason))
+        self._request_orphans(now)
+
+    def _proxy_rank(self, holder: int, now: float) -> int:
+        """How many living UAVs of lower id than ours we know to be the holder's neighbours."""
+        links = self.scenario.links
+        if links is not None:
+            near = links.get(holder, frozenset()) & links.get(self.uav_id, frozenset())
+            return sum(1 for u in near if u < self.uav_id and u not in self.down)
+        heard = self.neighbours.last(holder)
+        if heard is None:
+            return 0
+        where, r = heard.at_time(now), self.scenario.comm_radius_m
+        return sum(
+            1
+            for u, p in self.neighbours.positions(now).items()
+            if u < self.uav_id and u != holder and u not in self.down and distance(p, where) <= r
+        )
+
+    def _heard_orphans(self, r: Request, now: float) -> None:
+        """Another speaks for lost holders we were waiting to speak for. Its
+        view of what they held is the better one: those who computed their
+        last allocation speak first. If we are in its circle we should be in
+        its subsystem: we wait, and ask only if a session of ours closes
+        without the task allocated. If not, we give its epoch time to end and
+        ask then, in our part of the field, if nobody we hear flies the task
+        (its requester may have had nobody near to give it to)."""
+        mine = self._my_request.orphan_tasks if self._my_request is not None else ()
+        theirs = {h: t for t, h in r.orphans}
+        cfg = self.config
+        epoch = cfg.collect_max_s + cfg.join_window_s + cfg.estimate_window_s + cfg.ack_window_s
+        for task, (holder, at) in list(self._orphans.items()):
+            if task in mine or (holder not in theirs and task not in r.orphan_tasks):
+                continue
+            del self._orphans[task]
+            new = theirs.get(holder, task)
+            if new not in mine:
+                later = math.inf if self.uav_id in r.circle else max(at, now + epoch)
+                self._orphans[new] = (holder, later)
+
+    def _due_orphans(self, now: float) -> tuple[tuple[int, int], ...]:
+        return tuple(sorted((t, h) for t, (h, at) in self._orphans.items() if at <= now))
+
+    def _request_orphans(self, now: float) -> None:
+        """Request the orphans whose turn came, unless a session of ours is
+        under way (then at its close)."""
+        for task, (holder, at) in list(self._orphans.items()):
+            if at <= now and self._flown_by_another(task, holder, now):
+                del self._orphans[task]  # another epoch gave it to a UAV we hear
+            elif self._orphan_tries[task] >= self.config.orphan_tries:
+                log.warning("U%d: T%d stays unflown: %d epochs tried", self.uav_id, task,
+                            self._orphan_tries[task])
+                del self._orphans[task]
+        s = self.session
+        free = s is None or (s.phase is Phase.COLLECT and self._my_request is None)
+        if free and self._due_orphans(now):
+            self._send_request(now)
 
     def circle(self, now: float) -> frozenset[int]:
         """UAVs in this agent's communication circle at the evaluation time."""
@@ -399,8 +649,14 @@ class ReplanProtocol:
                 at=now, fault=fault[0].value, level=int(fault[1]), task=st.task, estimate=estimate
             )
         )
-        if not needs:
-            return
+        if needs:
+            self._send_request(now)
+
+    def _send_request(self, now: float) -> None:
+        """Ask for replanning: for our own task, and for the orphans we hold."""
+        st = self._own()
+        orphans = self._due_orphans(now)
+        self._orphan_tries.update(t for t, _ in orphans)
         self._request_no += 1
         self._my_request = Request(
             rid=(self.uav_id, self._request_no),
@@ -408,13 +664,15 @@ class ReplanProtocol:
             circle=tuple(sorted(self.circle(now))),
             pos=wire_point(st.position),
             task=st.task,
+            orphans=orphans,
         )
         s = self._open_session(now)
         s.requests[self.uav_id] = self._my_request
         self._extend_collection(s, now)
         s.request_copies_left = self.config.request_copies - 1
         s.next_retry = now + self.config.retry_s
-        self._event(RequestSent(at=now, circle=self._my_request.circle, task=st.task))
+        self._event(RequestSent(at=now, circle=self._my_request.circle, task=st.task,
+                                orphans=self._my_request.orphan_tasks))
         self._send.append(_out(self._my_request))
 
     # -- sessions ---------------------------------------------------------------------------
@@ -443,19 +701,30 @@ class ReplanProtocol:
         for req in s.requests.values():
             self.resolved.add(req.rid)
         self._event(SessionClosed(at=now, outcome=outcome, sid=s.sid))
+        for task, (holder, at) in list(self._orphans.items()):
+            if at == math.inf:  # left to another's session, which did not allocate it
+                self._orphans[task] = (holder, now)
         self.session = None
         self._my_request = None
         self._asked_with = None
-        # The next epoch: a fault of our own that came during the session, and
-        # the requests heard meanwhile (but not those this session handled).
-        self._check_own(now)
+        # The next epoch: a fault of our own that came during the session,
+        # orphans still unallocated, and the requests heard meanwhile (but
+        # not those this session handled).
         self.pending = {c: r for c, r in self.pending.items() if r.rid not in self.resolved}
+        self._check_own(now)
+        self._request_orphans(now)
         if self.pending:
             self._open_session(now)
 
     def _on_request(self, d: Delivery, r: Request, now: float) -> None:
         if r.rid[0] != d.origin or r.rid in self.resolved:
             return
+        named = (*r.orphan_tasks, *([] if r.task is None else [r.task]))
+        if any(t not in self.tasks for t in named):
+            self.dropped[d.kind] += 1
+            log.warning("U%d: request %s names a task not in the scenario", self.uav_id, r.rid)
+            return
+        self._heard_orphans(r, now)
         s = self.session
         if s is None or s.phase is Phase.COLLECT:
             known = s.requests.get(r.rid[0]) if s is not None else None
@@ -549,6 +818,11 @@ class ReplanProtocol:
         if mine is None:
             self._close(now, "not_involved")
             return
+        owners = orphan_owners(subs, reqs)
+        s.orphans = tuple(sorted(t for t, c in owners.items() if c == mine.centre))
+        for t, c in owners.items():
+            if c != mine.centre:
+                self._orphans.pop(t, None)  # another subsystem allocates it
         s.sid = (mine.centre, reqs[mine.centre].rid[1])
         self._event(SubsystemChosen(at=now, centre=mine.centre, heard=tuple(sorted(reqs))))
         if mine.centre == self.uav_id:
@@ -609,7 +883,8 @@ class ReplanProtocol:
     def _send_roster(self, s: Session, now: float) -> None:
         assert s.sid is not None
         members = tuple(sorted(s.joins))
-        tasks = tuple(sorted({st.task for st in s.joins.values() if st.task is not None}))
+        held = {st.task for st in s.joins.values() if st.task is not None}
+        tasks = tuple(sorted(held | set(s.orphans)))
         s.roster = Roster(s.sid, members, tasks)
         self._enter(s, Phase.ESTIMATE, now)
         self._event(SubsystemFormed(at=now, centre=self.uav_id, members=members))
@@ -624,8 +899,11 @@ class ReplanProtocol:
         me = self.member_state().to_uav(self.scenario.params)
         if not me.can_fly:
             return {}
+        takes_new = self._own().takes_new
         out: dict[int, Estimate] = {}
         for t in tasks:
+            if not takes_new and t != me.task:
+                continue  # unreachable for us: no allocation gives it to us
             if self._asked_with is not None and self._asked_with[0] == t:
                 _, est, cost = self._asked_with
             else:
@@ -694,7 +972,9 @@ class ReplanProtocol:
 
     def _send_inputs(self, s: Session, now: float) -> None:
         assert s.roster is not None and s.sid is not None
-        members = [m for m in s.roster.members if m in s.estimates]
+        # A member that went down after its estimates would be given a task
+        # nobody flies: it is left out, and its task allocated to the living.
+        members = [m for m in s.roster.members if m in s.estimates and m not in self.down]
         s.inputs = Inputs(
             s.sid,
             s.roster.tasks,
@@ -711,6 +991,9 @@ class ReplanProtocol:
         s = self.session
         if inp.sid[0] != d.origin:
             return
+        for m in inp.member_ids:
+            if m != self.uav_id:
+                self._inputs_of[m] = (inp, now)
         mine = self.uav_id in inp.member_ids
         if s is not None and s.sid != inp.sid and not mine:
             self._led_elsewhere(s, set(inp.member_ids), now)
@@ -784,6 +1067,10 @@ class ReplanProtocol:
         path: PathEstimate | None, now: float,
     ) -> None:
         self._event(DecisionAdopted(at=now, sid=dec.sid, task=task, before=before))
+        for t in dec.assignment.values():
+            if t is not None:
+                self._orphans.pop(t, None)
+        self._expect(dec.assignment, now)
         if task != before:
             self._actions.append(Action(task, True, path))
         self._flying = task
@@ -795,6 +1082,10 @@ class ReplanProtocol:
         _, final = allocate_inputs(inputs, self.scenario)
         self._event(AllocationAgreed(at=now, sid=inputs.sid, assignment=final, inputs=inputs))
         s.final = final
+        self._remember(inputs.sid, final)
+        for task in inputs.tasks:
+            self._orphans.pop(task, None)  # allocated (or dropped by the priority rule)
+        self._expect(final, now)
         me = inputs.member(self.uav_id)
         assert me is not None
         new = final.get(self.uav_id)
@@ -805,3 +1096,17 @@ class ReplanProtocol:
         return digest_of(final)
 
 
+
+
+def orphan_owners(subs: Sequence[Subsystem], reqs: dict[int, Request]) -> dict[int, int]:
+    """Which subsystem allocates each orphan: of those holding a UAV that
+    requested it, the largest (the most UAVs that may take it), then the one
+    of the lowest centre. Every agent that divided on the same requests
+    agrees, so an orphan asked for by several is allocated once."""
+    owner: dict[int, int] = {}
+    for sub in sorted(subs, key=lambda x: (-len(x.members), x.centre)):
+        for uav in sub.members:
+            if uav in reqs:
+                for task in reqs[uav].orphan_tasks:
+                    owner.setdefault(task, sub.centre)
+    return owner

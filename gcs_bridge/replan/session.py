@@ -73,6 +73,7 @@ class Session:
     early_joins: dict[int, MemberState] = field(default_factory=dict)  # heard in COLLECT
     elsewhere: set[int] = field(default_factory=set)  # in another centre's roster
     expected: frozenset[int] = frozenset()
+    orphans: tuple[int, ...] = ()  # centre: orphan tasks this subsystem allocates
     roster: Roster | None = None
     estimates: dict[int, dict[int, Estimate]] = field(default_factory=dict)
     paths: dict[int, PathEstimate] = field(default_factory=dict)  # own estimates, by task

@@ -258,7 +258,10 @@ def start_refused(where: Flight, autopilot: str = "px4") -> VirtualFleet:
 def test_a_refused_new_mission_leaves_the_old_one_flying() -> None:
     f = upload_refused_in_flight()
     ctl = f.agents[1].controller
-    assert phase(f) is F.FLY and ctl.task == 3  # the allocation's task, the old path
+    # The bridge says what the vehicle flies: the old task. The new one is
+    # lost to this UAV (the protocol has another fly it), and it takes no more.
+    assert phase(f) is F.FLY and ctl.task == 1
+    assert ctl.own is not None and ctl.own.lost_task == 3 and not ctl.own.takes_new
     (failed,) = f.of(1, UploadFailed)
     assert not failed.initial  # type: ignore[attr-defined]
     assert distance(ctl.path[-1], TASKS[1]) < 1.0  # the path flown is the old one

@@ -87,6 +87,19 @@ def test_monitor_units() -> None:
     assert m.alive == frozenset({2})
 
 
+def test_a_frozen_peer_whose_lease_runs_out_is_said_down_again_as_gone() -> None:
+    """Silent first (the timeout: frozen, or out of range), then its token goes
+    (the lease ran out: the process is gone): that is news, said once."""
+    m = PeerMonitor(1, timeout_s=2.0)
+    m.heard(2, 0.0)
+    assert [e.reason for e in m.poll(2.5)] == ["timeout"]
+    assert [(e.state, e.reason) for e in m.token(2, False, 10.0)] == [
+        (PeerState.DOWN, "token_deleted")]
+    assert m.token(2, False, 11.0) == []
+    assert m.token(3, False, 11.0) == []  # never heard of: nothing to say
+    assert m.alive == frozenset()
+
+
 def test_hundred_agents_on_virtual_time() -> None:
     # Table 1 scale: 100 agents, 3 beacons each, tables equal the reference.
     rng = np.random.default_rng(100)

@@ -215,7 +215,9 @@ def test_a_link_about_to_break_is_left_out_of_the_circle(beacon_velocity: bool) 
     fleet.run(until=fault_at + 10.0)
     assert_quiet(fleet)
     centre = fleet.apps[1]
-    (req,) = [e for e in centre.events if isinstance(e, RequestSent)]
+    # (In the control U3, silent while its beacons say it stands within R, is
+    # then taken for lost and its task asked for again: a second request.)
+    req = next(e for e in centre.events if isinstance(e, RequestSent))
     formed = next(e for e in centre.events if isinstance(e, SubsystemFormed))
     cfg = centre.config
     if beacon_velocity:
@@ -291,8 +293,9 @@ def test_members_of_a_dead_centre_divide_again_and_replan(token: bool) -> None:
     """4.2.1's centre U4 dies right after dividing: killed (its liveliness
     token goes with it) or frozen (silent until the peer timeout says it is
     gone). Its members divide again on the living requests instead of timing
-    out, and the survivors end with the reference's answer for the fleet
-    without U4."""
+    out and agree on the reference's answer for the fleet without U4; then
+    U4's own task, which nobody flies, is asked for again, by one of its
+    neighbours only, and a survivor flies it."""
     from dataclasses import replace as dc_replace
 
     sc = load_scenario(config_path("paper_4_2_1.yaml"))
@@ -309,7 +312,8 @@ def test_members_of_a_dead_centre_divide_again_and_replan(token: bool) -> None:
     for a in survivors.values():
         outcomes = [e.outcome for e in a.events if isinstance(e, SessionClosed)]
         assert not any(o.startswith("timeout") for o in outcomes), outcomes
-        assert a.events[-1].at <= noticed + a.config.join_window_s + 1.0
+        # both epochs (the division again, then U4's task) within this bound
+        assert a.events[-1].at <= noticed + 2 * (a.config.join_window_s + 1.0)
         agreed = [e for e in a.events if isinstance(e, AllocationAgreed)]
         assert all(e.sid[0] != 4 for e in agreed)  # nothing from the dead centre
     without_u4 = dc_replace(
@@ -318,7 +322,18 @@ def test_members_of_a_dead_centre_divide_again_and_replan(token: bool) -> None:
         faults=tuple(f for f in sc.faults if f.uav != 4),
     )
     ref = replan(without_u4)
-    assert {i: finals(fleet)[i] for i in survivors} == dict(ref.final_task)
+    agreed = {e.sid: e for a in survivors.values() for e in a.events
+              if isinstance(e, AllocationAgreed)}
+    # the division again, without U4's task: the reference's answer
+    (epoch1,) = [e for e in agreed.values() if 4 not in e.inputs.tasks]
+    assert epoch1.assignment == {i: ref.final_task[i] for i in epoch1.assignment}
+    (epoch2,) = [e for e in agreed.values() if 4 in e.inputs.tasks]
+    assert 4 in epoch2.assignment.values()
+    # U4's task: noticed by its neighbours, asked for by one, flown by a survivor
+    asked = [i for i, a in survivors.items()
+             for e in a.events if isinstance(e, RequestSent) and 4 in e.orphans]
+    assert len(asked) == 1
+    assert 4 in {finals(fleet)[i] for i in survivors}
 
 
 def test_a_late_join_that_brings_no_new_task_is_counted() -> None:

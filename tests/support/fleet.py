@@ -33,7 +33,8 @@ PUSH_S = 0.05  # own-state updates, as telemetry would bring them
 
 class ScriptedAgent:
     """A `ReplanProtocol` as a MeshApp whose own state follows `own(now)`;
-    it records every action and event the protocol returns."""
+    it records every action and event the protocol returns. Its task is the
+    last action's from then on, as a controller that flies it would report."""
 
     def __init__(self, protocol: ReplanProtocol, own: Callable[[float], OwnState]) -> None:
         self.protocol = protocol
@@ -41,6 +42,7 @@ class ScriptedAgent:
         self.actions: list[Action] = []
         self.events: list[Event] = []
         self._next_push = 0.0
+        self._flying: tuple[int | None] | None = None  # (task,) once an action gave one
 
     @property
     def config(self) -> ProtocolConfig:
@@ -66,11 +68,18 @@ class ScriptedAgent:
     def _take(self, out: Output) -> list[Outgoing]:
         self.actions.extend(out.actions)
         self.events.extend(out.events)
+        for action in out.actions:
+            if action.changed:
+                self._flying = (action.task,)
         return list(out.send)
+
+    def _own(self, now: float) -> OwnState:
+        own = self.own(now)
+        return own if self._flying is None else replace(own, task=self._flying[0])
 
     def start(self, now: float) -> Sequence[Outgoing]:
         self._next_push = now + PUSH_S
-        return self._take(self.protocol.update(self.own(now), now))
+        return self._take(self.protocol.update(self._own(now), now))
 
     def on_delivery(self, delivery: Delivery, now: float) -> Sequence[Outgoing]:
         return self._take(self.protocol.on_delivery(delivery, now))
@@ -82,7 +91,7 @@ class ScriptedAgent:
         out: list[Outgoing] = []
         if now >= self._next_push:
             self._next_push = now + PUSH_S
-            out += self._take(self.protocol.update(self.own(now), now))
+            out += self._take(self.protocol.update(self._own(now), now))
         t = self.protocol.next_timer()
         if t is not None and now >= t:
             out += self._take(self.protocol.on_timer(now))

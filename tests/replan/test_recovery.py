@@ -1,0 +1,179 @@
+"""Recovery after the allocation, on virtual time: no task is left to a UAV that is lost.
+
+A UAV is killed (its liveliness token goes) or frozen (silent until the peer
+timeout) at each phase of the protocol, or never gets its INPUTS. The check
+is written here from the method's rules, not from the protocol's own view:
+at the end every task is flown by a living UAV, or was dropped by the
+priority rule in the last allocation that considered it, and the drop is
+checked by brute force (the task, added to those kept, cannot be given to
+distinct UAVs that reach it).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+
+import pytest
+
+from gcs_bridge.events import AllocationAgreed, OrphanFound, RequestSent, SessionClosed
+from gcs_bridge.mesh.core import Transmission
+from gcs_bridge.replan.messages import Inputs
+from planners.model import FaultType, Scenario
+from planners.scenario import config_path, load_scenario
+from tests.replan.test_protocol import FAULT_AT, assert_quiet, finals, kill_on
+from tests.support.fleet import Fleet, build_fleet
+
+PHASES = ("request_sent", "subsystem_chosen", "subsystem_formed", "allocation_agreed",
+          "session_closed")
+
+
+def _matchable(tasks: Sequence[int], reach: Mapping[int, set[int]], used: frozenset[int]) -> bool:
+    if not tasks:
+        return True
+    first, rest = tasks[0], tasks[1:]
+    return any(
+        _matchable(rest, reach, used | {u})
+        for u, r in reach.items()
+        if u not in used and first in r
+    )
+
+
+def legitimately_dropped(task: int, inputs: Inputs, assignment: Mapping[int, int | None]) -> bool:
+    """SPEC section 6: a task is dropped only when the kept ones plus it
+    cannot be flown by distinct UAVs that reach them."""
+    reach: dict[int, set[int]] = {}
+    for m in inputs.members:
+        rng = math.inf if m.range_m is None else m.range_m
+        row = inputs.est.get(m.id, {})
+        reach[m.id] = {
+            t for t, (length, _) in row.items()
+            if m.fault is not FaultType.NF and length is not None and length <= rng
+        }
+    kept = sorted({t for t in assignment.values() if t is not None})
+    return task not in kept and not _matchable([*kept, task], reach, frozenset())
+
+
+def stranded(sc: Scenario, fleet: Fleet) -> list[int]:
+    """Tasks neither flown by a living UAV nor legitimately dropped."""
+    living = fleet.host.apps
+    final = finals(fleet)
+    flown = {final[i] for i in living}
+    agreed = sorted(
+        (e for i in living for e in fleet.apps[i].events if isinstance(e, AllocationAgreed)),
+        key=lambda e: e.at,
+    )
+    out = []
+    for t in sc.tasks:
+        if t.id in flown:
+            continue
+        considered = [e for e in agreed if t.id in e.inputs.tasks]
+        if considered and legitimately_dropped(t.id, considered[-1].inputs,
+                                               considered[-1].assignment):
+            continue
+        out.append(t.id)
+    return out
+
+
+def run_killed(name: str, victim: int, phase: str, token: bool) -> tuple[Scenario, Fleet, bool]:
+    sc = load_scenario(config_path(name))
+    fleet = build_fleet(sc, fault_at=FAULT_AT, peer_timeout_s=3.0)
+    killed = kill_on(fleet, victim, phase, token=token)
+    fleet.run(until=40.0)
+    return sc, fleet, bool(killed)
+
+
+def test_the_check_finds_a_stranded_task() -> None:
+    """The control: with recovery off (no epoch for an orphan), U1's new task
+    T2 of Table 11 is left to the dead U1, and the check says so."""
+    from gcs_bridge.replan.protocol import ProtocolConfig
+
+    sc = load_scenario(config_path("paper_4_2_2.yaml"))
+    fleet = build_fleet(sc, fault_at=FAULT_AT, config=ProtocolConfig(orphan_tries=0))
+    killed = kill_on(fleet, 1, "allocation_agreed")
+    fleet.run(until=40.0)
+    assert killed
+    assert stranded(sc, fleet) == [2]
+
+
+@pytest.mark.parametrize("token", [True, False], ids=["killed", "frozen"])
+def test_a_member_lost_after_the_allocation_has_its_task_flown_by_another(token: bool) -> None:
+    """4.2.2: U1 dies as it computes the allocation that gives it T2 (Table 11).
+    Its neighbours notice; one asks for T2 in a new epoch; a survivor flies it."""
+    sc, fleet, killed = run_killed("paper_4_2_2.yaml", 1, "allocation_agreed", token)
+    assert killed
+    assert_quiet(fleet)
+    survivors = fleet.host.apps
+    found = [e for i in survivors for e in fleet.apps[i].events if isinstance(e, OrphanFound)]
+    assert {(e.task, e.holder) for e in found} >= {(2, 1)}
+    asked = [i for i in survivors for e in fleet.apps[i].events
+             if isinstance(e, RequestSent) and 2 in e.orphans]
+    assert len(set(asked)) >= 1
+    flying = [i for i in survivors if finals(fleet)[i] == 2]
+    assert flying, finals(fleet)
+    assert stranded(sc, fleet) == []
+    # bounded: the peer timeout (frozen), then one epoch at most twice over
+    cfg = fleet.apps[2].config
+    epoch = cfg.collect_max_s + cfg.join_window_s + cfg.estimate_window_s + cfg.ack_window_s
+    last = max(e.at for i in survivors for e in fleet.apps[i].events
+               if isinstance(e, SessionClosed))
+    assert last <= FAULT_AT + 3.0 + 2 * epoch
+
+
+def test_a_member_that_never_gets_its_inputs_has_its_task_taken_over() -> None:
+    """4.2.2: every INPUTS (and decision) to U1 is lost for the first 3 s.
+    U1 times out and keeps flying T1; its centre, whose allocation gave U1
+    T2, sees U1's beacons still say T1 when the handover time is up, and
+    asks for T2 again; in that epoch U1 hears its inputs and takes T2."""
+    sc = load_scenario(config_path("paper_4_2_2.yaml"))
+
+    def link(tx: int, rx: int, t: Transmission, now: float) -> float | None:
+        if rx == 1 and t.envelope.kind in ("inputs", "decision") and now < FAULT_AT + 3.0:
+            return None
+        return 0.0
+
+    fleet = build_fleet(sc, fault_at=FAULT_AT, link=link)
+    fleet.run(until=40.0)
+    assert_quiet(fleet)
+    outcomes = [e.outcome for e in fleet.apps[1].events if isinstance(e, SessionClosed)]
+    assert outcomes[0] == "timeout_rostered"  # the first epoch really failed for U1
+    found = [e for a in fleet.apps.values() for e in a.events if isinstance(e, OrphanFound)]
+    assert [(e.task, e.holder, e.reason) for e in found] == [(2, 1, "not taken")]
+    handover = fleet.apps[3].config.handover_s
+    assert found[0].at >= FAULT_AT + handover
+    assert finals(fleet)[1] == 2 and stranded(sc, fleet) == []
+
+
+def grid(names: Sequence[str], phases: Sequence[str]) -> list[tuple[str, int, str, bool]]:
+    out = []
+    for name in names:
+        for u in load_scenario(config_path(name)).uavs:
+            for phase in phases:
+                for token in (True, False):
+                    out.append((name, u.id, phase, token))
+    return out
+
+
+def _check_grid_case(name: str, victim: int, phase: str, token: bool) -> None:
+    # (A UAV that never reaches the phase is not killed: the fleet must
+    # then simply end well.)
+    sc, fleet, _ = run_killed(name, victim, phase, token)
+    assert_quiet(fleet)
+    assert stranded(sc, fleet) == [], finals(fleet)
+
+
+@pytest.mark.parametrize(("name", "victim", "phase", "token"),
+                         grid(["paper_4_2_2.yaml"], ["allocation_agreed"]))
+def test_no_task_is_stranded_when_a_uav_dies_after_the_allocation(
+    name: str, victim: int, phase: str, token: bool
+) -> None:
+    _check_grid_case(name, victim, phase, token)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(("name", "victim", "phase", "token"),
+                         grid(["paper_4_2_1.yaml", "paper_4_2_2.yaml"], PHASES))
+def test_no_task_is_stranded_whoever_dies_at_any_phase(
+    name: str, victim: int, phase: str, token: bool
+) -> None:
+    _check_grid_case(name, victim, phase, token)
