@@ -2,7 +2,9 @@
 
 Each benchmark module provides `run(quick: bool, seed: int) -> dict` (plain
 JSON data) and `format_table(result) -> str`. Speed is reported against a
-baseline timed in the same process, never as an absolute pass/fail.
+baseline timed in the same process, never as an absolute pass/fail. The one
+exception is `chaos`, a fault campaign: it checks invariants, and exits 1
+when any was violated.
 """
 
 from __future__ import annotations
@@ -12,6 +14,7 @@ import importlib
 import json
 import sys
 import time
+from pathlib import Path
 
 from gcs_bridge.cli.common import count
 
@@ -24,6 +27,7 @@ BENCHES = {
     "upload": "gcs_bridge.bench.upload",
     "mesh": "gcs_bridge.bench.mesh",
     "sitl": "gcs_bridge.bench.sitl",
+    "chaos": "gcs_bridge.bench.chaos",
 }
 
 
@@ -32,10 +36,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "Benchmarks: allocation quality against the exact optimum and auction rounds "
         "(allocation), path estimators against the exact shortest path (paths), mission "
         "upload against MAVSDK (upload), fleets of 100 to 10,000 UAVs (scale), the gossip "
-        "transport over Zenoh (mesh), closed-loop latency (sitl). 'all' runs every one "
-        "whose dependencies are installed."
+        "transport over Zenoh (mesh), closed-loop latency (sitl), a fault campaign with "
+        "invariants checked after every run (chaos: exits 1 on a violation). 'all' runs "
+        "every one but chaos whose dependencies are installed."
     )
     parser.add_argument("which", choices=[*BENCHES, "all"], help="benchmark to run")
+    parser.add_argument(
+        "target", nargs="?", default=None, metavar="SCENARIO",
+        help="chaos only: the scenario file, or a name in config/ (default paper_4_2_2.yaml)",
+    )
     parser.add_argument("--quick", action="store_true", help="small sizes, for CI")
     parser.add_argument(
         "--seed", type=count(0), default=1,
@@ -50,7 +59,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     sitl.add_argument(
         "--runs", type=count(1, 1000), default=None, metavar="N",
-        help="closed loops per scenario (default 3; 1 with --quick)",
+        help="closed loops per scenario (default 3; 1 with --quick); chaos: runs of the "
+        "campaign (default 10; 2 with --quick)",
     )
     sitl.add_argument(
         "--scenario", action="append", default=None, metavar="NAME",
@@ -62,18 +72,46 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="run the live page (sitl --web) beside every closed loop, with one page "
         "reading every snapshot, to compare the loop's figures with and without it",
     )
+    chaos = parser.add_argument_group(
+        "chaos only", "each run's plan is drawn from the campaign's --seed and the run's "
+        "number; the table prints every run's own seed")
+    chaos.add_argument(
+        "--replay", type=count(0), default=None, metavar="SEED",
+        help="run only the run of this seed (as the table printed it), to reproduce it",
+    )
+    chaos.add_argument(
+        "--keep", type=Path, default=None, metavar="DIR",
+        help="keep each run's report, tlogs and scenario under DIR/SEED/",
+    )
+
+
+def _misplaced(args: argparse.Namespace) -> str | None:
+    """An option given to a benchmark it does not apply to."""
+    only = {
+        "sitl": [("--load", args.load), ("--scenario", args.scenario), ("--web", args.web)],
+        "chaos": [("SCENARIO", args.target), ("--replay", args.replay is not None),
+                  ("--keep", args.keep)],
+        "sitl or chaos": [("--runs", args.runs)],
+    }
+    for where, options in only.items():
+        given = [o for o, v in options if v]
+        if given and args.which not in where.split(" or "):
+            return f"{', '.join(given)} applies to the {where} benchmark only"
+    return None
 
 
 def run(args: argparse.Namespace) -> int:
-    names = list(BENCHES) if args.which == "all" else [args.which]
-    sitl_opts = {"load": args.load, "runs": args.runs, "scenarios": args.scenario,
-                 "web": args.web}
-    given = [o for o, v in (("--load", args.load), ("--runs", args.runs),
-                            ("--scenario", args.scenario), ("--web", args.web)) if v]
-    if given and args.which != "sitl":
-        print(f"uav-replan bench: error: {', '.join(given)} applies to the sitl benchmark only",
-              file=sys.stderr)
+    names = [n for n in BENCHES if n != "chaos"] if args.which == "all" else [args.which]
+    misplaced = _misplaced(args)
+    if misplaced:
+        print(f"uav-replan bench: error: {misplaced}", file=sys.stderr)
         return 2
+    opts = {
+        "sitl": {"load": args.load, "runs": args.runs, "scenarios": args.scenario,
+                 "web": args.web},
+        "chaos": {"runs": args.runs, "scenario": args.target, "replay": args.replay,
+                  "keep": args.keep},
+    }
     results: dict[str, object] = {}
     for name in names:
         mod = importlib.import_module(BENCHES[name])
@@ -84,8 +122,7 @@ def run(args: argparse.Namespace) -> int:
         )
         t0 = time.perf_counter()
         try:
-            extra = sitl_opts if name == "sitl" else {}
-            res = mod.run(quick=args.quick, seed=args.seed, **extra)
+            res = mod.run(quick=args.quick, seed=args.seed, **opts.get(name, {}))
         except ModuleNotFoundError as exc:  # an optional dependency (MAVSDK for upload)
             print(f"bench {name}: needs {exc.name}: pip install '.[bench]'", file=sys.stderr)
             if args.which != "all":
@@ -96,5 +133,8 @@ def run(args: argparse.Namespace) -> int:
         if not args.json:
             print(mod.format_table(res), end="\n\n", flush=True)
     if args.json:
-        print(json.dumps(results, indent=2))
-    return 0
+        # chaos alone prints its campaign as it is: {"runs": [...], "violations": N, ...}
+        print(json.dumps(results.get("chaos", results) if args.which == "chaos" else results,
+                         indent=2))
+    chaos = results.get("chaos")
+    return 1 if isinstance(chaos, dict) and chaos.get("violations") else 0

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
 
@@ -129,6 +130,29 @@ def snapshot_dict(sc: Scenario, state: RunState) -> dict[str, Any]:
     return dict(raw)
 
 
+def dropped_tasks(
+    inputs: Inputs, assignment: Mapping[int, int | None], sc: Scenario
+) -> list[dict[str, Any]]:
+    """The tasks of a subsystem that nobody was given, and why (SPEC section 6)."""
+    members = [m.to_uav(sc.params) for m in inputs.members]
+    reach = {
+        u.id: {t for t, (length, _) in inputs.est.get(u.id, {}).items()
+               if u.can_fly and length is not None and length <= u.range_m}
+        for u in members
+    }
+    reachable = set().union(*reach.values()) if reach else set()
+    online = sum(1 for r in reach.values() if r)
+    given = {t for t in assignment.values() if t is not None}
+    out = []
+    for t in inputs.tasks:
+        if t in given:
+            continue
+        reason = (f"priority rule: {online} UAV(s) for {len(reachable)} reachable task(s)"
+                  if t in reachable else "no member can reach it")
+        out.append({"task": t, "reason": reason})
+    return out
+
+
 def build_report(
     sc: Scenario, state: RunState, *, outcome: str, out: Path, wall_s: float
 ) -> dict[str, Any]:
@@ -178,7 +202,12 @@ def build_report(
     for inp in state.inputs:
         res, sub_final = allocate_inputs(inp, sc)
         objective += res.objective
-        flew.append({"centre": inp.sid[0], "method": res.method})
+        flew.append({
+            "centre": inp.sid[0], "sid": list(inp.sid), "method": res.method,
+            "members": sorted(inp.member_ids), "tasks": list(inp.tasks),
+            "assignment": {str(u): t for u, t in sorted(sub_final.items())},
+            "dropped": dropped_tasks(inp, sub_final, sc),
+        })
         if inp.sid in first_sids:
             agents_final.update(sub_final)
     latency = _ms_between(inj, _last_ack(state, first_sids))

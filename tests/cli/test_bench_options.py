@@ -41,10 +41,14 @@ def test_the_table_says_what_ran_beside_the_loop() -> None:
                                             "rows": [row]})
 
 
-@pytest.mark.parametrize("argv", [["upload", "--load", "1"], ["paths", "--runs", "2"],
-                                  ["mesh", "--scenario", "fleet_100.yaml"]])
-def test_sitl_options_elsewhere_are_one_line(argv: list[str],
-                                             capsys: pytest.CaptureFixture[str]) -> None:
+@pytest.mark.parametrize(("argv", "where"), [
+    (["upload", "--load", "1"], "sitl"), (["paths", "--runs", "2"], "sitl or chaos"),
+    (["mesh", "--scenario", "fleet_100.yaml"], "sitl"), (["sitl", "--keep", "d"], "chaos"),
+    (["allocation", "paper_4_2_2.yaml"], "chaos"),
+])
+def test_options_of_one_bench_elsewhere_are_one_line(
+    argv: list[str], where: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     assert main(["bench", *argv]) == 2
     err = capsys.readouterr().err
-    assert err.endswith("applies to the sitl benchmark only\n") and err.count("\n") == 1
+    assert err.endswith(f"applies to the {where} benchmark only\n") and err.count("\n") == 1
