@@ -49,6 +49,7 @@ PHASES = {
     "inputs": "allocation_agreed",
     "upload": "allocation",  # the controller takes the allocation and starts uploading
 }
+PHASE_OF = {event: phase for phase, event in PHASES.items()}
 MAX_RADIO_LOSS = 0.3
 MAX_MAVLINK_LOSS = 0.2
 MAX_JITTER_S = 0.05
@@ -125,19 +126,20 @@ def run_one(path: Path, seed: int, out: Path) -> RunResult:
 
     sc = load_scenario(path)
     plan = draw_plan(sc, seed)
+    before = children()
     eff = planned_scenario(path, plan, out)
     planned = load_scenario(eff)
     report = closed_loop(
         eff, planned.sitl, out=out, tlog=True, progress=False, seed=seed,
         mavlink_loss=plan.mavlink_loss, mavlink_jitter_s=plan.jitter_s,
-        disrupt=plan.disrupt or None,
+        disrupt={u: (sig, PHASES[phase]) for u, (sig, phase) in plan.disrupt.items()} or None,
     )
     result = RunResult(
         seed=seed, plan=_plain(plan), outcome=report["outcome"],
         injected=[{k: d[k] for k in ("uav", "signal", "after")} for d in report["disruptions"]],
         wall_s=report["wall_s"],
     )
-    result.violations = check(planned, report, out)
+    result.violations = check(planned, report, out, before)
     result.dropped = last_drops(report)
     # distinct tasks asked for again (several agents may notice one)
     result.orphans = len({label.split(" of ")[0] for _, _, label in report["timeline_ms"]
@@ -155,19 +157,21 @@ def _plain(plan: ChaosPlan) -> dict[str, Any]:
 # -- the invariants -----------------------------------------------------------------
 
 
-def check(sc: Scenario, report: dict[str, Any], out: Path) -> list[str]:
+def check(sc: Scenario, report: dict[str, Any], out: Path, before: set[int]) -> list[str]:
+    """Every invariant's violations; `before`: this process's children before the run."""
     return [
-        *leftover_processes(),
+        *(f"process left: pid {pid}" for pid in sorted(children() - before)),
         *open_sessions(sc, report),
         *unflown_tasks(sc, report),
         *vehicle_missions(sc, report, out),
     ]
 
 
-def leftover_processes() -> list[str]:
-    """Children of this process still alive (the run must have stopped them all)."""
+def children() -> set[int]:
+    """This process's living children, but multiprocessing's resource
+    tracker (started with the first spawned process, it lives as long as we do)."""
     me = os.getpid()
-    left = []
+    out = set()
     for entry in Path("/proc").iterdir():
         if not entry.name.isdigit():
             continue
@@ -176,9 +180,15 @@ def leftover_processes() -> list[str]:
         except OSError:
             continue
         fields = stat[stat.rindex(")") + 2:].split()
-        if int(fields[1]) == me and fields[0] != "Z":
-            left.append(f"process left: pid {entry.name}")
-    return left
+        if int(fields[1]) != me or fields[0] == "Z":
+            continue
+        try:
+            if b"resource_tracker" in (entry / "cmdline").read_bytes():
+                continue
+        except OSError:
+            continue
+        out.add(int(entry.name))
+    return out
 
 
 def open_sessions(sc: Scenario, report: dict[str, Any]) -> list[str]:
@@ -320,24 +330,25 @@ def format_table(result: dict[str, Any]) -> str:
     lines = [
         f"chaos: {len(result['runs'])} closed loops of {result['scenario']} "
         f"(campaign seed {result['seed']})",
-        f"{'seed':>10} {'radio':>5} {'mav':>5} {'jit':>4}  {'disruptions':<26} "
+        f"{'seed':>10} {'radio':>5} {'mav':>5} {'jit':>4}  {'disruptions':<30} "
         f"{'orph':>4} {'dropped':<10} outcome / violations",
     ]
     for r in result["runs"]:
         p = r["plan"]
-        hit = ", ".join(f"U{d['uav']} {d['signal']}@{d['after']}" for d in r["injected"]) or "-"
+        hit = ", ".join(f"U{d['uav']} {d['signal']} {PHASE_OF.get(d['after'], d['after'])}"
+                        for d in r["injected"]) or "-"
         drops = ",".join(f"T{d['task']}" for d in r["dropped"]) or "-"
         tail = r["outcome"] + ("" if not r["violations"] else ": " + "; ".join(r["violations"]))
         lines.append(
             f"{r['seed']:>10} {p['radio_loss']:>5.2f} {p['mavlink_loss']:>5.2f} "
-            f"{1000 * p['jitter_s']:>4.0f}  {hit:<26} {r['orphans']:>4} {drops:<10} {tail}"
+            f"{1000 * p['jitter_s']:>4.0f}  {hit:<30} {r['orphans']:>4} {drops:<10} {tail}"
         )
     lines += [
         "",
         f"violations: {result['violations']}; a run replays with "
         f"`uav-replan bench chaos {result['scenario']} --replay SEED`.",
         "legend: radio / mav = loss probability (radio per reception, MAVLink each way); jit =",
-        "MAVLink jitter, ms; disruptions = bridges stopped or killed, after which event; orph =",
+        "MAVLink jitter, ms; disruptions = bridges stopped or killed, at which phase; orph =",
         "tasks asked for again after their holder was lost; dropped = tasks nobody flies by the",
         "priority rule (reasons in --json).",
     ]

@@ -121,9 +121,10 @@ log = logging.getLogger(__name__)
 ALLOCATED = frozenset(
     {"allocated", "confirmed", "partially_confirmed", "decided", "decided_partially"}
 )
-# A peer that went down this long after we last heard it had left us anyway:
-# its task is not ours to speak for.
-SILENT_MAX_S = 10.0
+# A peer that went down this long after we last heard of it had left us
+# anyway: its task is not ours to speak for. Longer than the Zenoh lease
+# (10 s), after which a frozen peer's token goes.
+SILENT_MAX_S = 30.0
 # A silent peer counts as lost only if it should be heard: well inside R.
 HEAR_MARGIN = 0.8
 
@@ -288,6 +289,8 @@ class ReplanProtocol:
         # task -> (its lost holder, when to request it unless another has)
         self._orphans: dict[int, tuple[int, float]] = {}
         self._orphan_tries: Counter[int] = Counter()
+        # holder -> (task, when, we are in the circle): orphan requests heard
+        self._spoken: dict[int, tuple[int, float, bool]] = {}
         self._lost_seen: int | None = None  # our own lost task, already reported
         self._send: list[Outgoing] = []
         self._actions: list[Action] = []
@@ -421,8 +424,10 @@ class ReplanProtocol:
             self.neighbours.heard(d.origin, b.state.pos, b.vel, now)
         self._holds[d.origin] = (b.state.task, b.reached, now)
         due = self._handover.get(d.origin)
-        if due is not None and b.state.task == due[0]:
-            del self._handover[d.origin]  # it flies what the allocation gave it
+        if due is not None and (b.state.task == due[0] or due[1] == math.inf):
+            # It flies what the allocation gave it; or, heard again after its
+            # handover time, it says for itself what it flies.
+            del self._handover[d.origin]
 
     # -- tasks whose holder is lost ---------------------------------------------------------
 
@@ -446,16 +451,18 @@ class ReplanProtocol:
 
     def _task_of(self, uav: int, now: float) -> Known | None:
         """What `uav` holds by our newest knowledge of it: an allocation we
-        computed (until its beacons show it), else INPUTS we heard when newer
-        than its beacons (we compute what they gave it), else its beacons;
+        computed (until its beacons show it), else INPUTS we heard unless its
+        beacons are clearly newer (we compute what they gave it), else its beacons;
         None when we know nothing of it from the last `SILENT_MAX_S`."""
         due = self._handover.get(uav)
         if due is not None:
             return Known(due[0], True, now, False)
         held = self._holds.get(uav)
         heard = self._inputs_of.get(uav)
+        # A beacon less than a beacon period after the INPUTS may have been
+        # sent before the UAV applied them.
         if heard is not None and now - heard[1] <= SILENT_MAX_S and (
-            held is None or heard[1] > held[2]
+            held is None or heard[1] + self.config.beacon_period_s > held[2]
         ):
             return Known(self._assignment(heard[0]).get(uav), True, heard[1], False)
         if held is not None and now - held[2] <= SILENT_MAX_S:
@@ -502,11 +509,14 @@ class ReplanProtocol:
         for uav, (task, due) in list(self._handover.items()):
             if now < due:
                 continue
-            del self._handover[uav]
             held = self._holds.get(uav)
             if held is not None and now - held[2] <= self.config.neighbour_timeout_s:
+                del self._handover[uav]
                 self._orphan(task, uav, "not taken", now, allocated=True)
-            # Not heard lately: out of our range, and not ours to judge.
+            else:
+                # Not heard lately: out of our range, or frozen. What it was
+                # given stays our knowledge of it, for when its token goes.
+                self._handover[uav] = (task, math.inf)
 
     def _flown_by_another(self, task: int, holder: int, now: float) -> bool:
         """A living UAV other than `holder` has `task` (or has done it): ours,
@@ -542,7 +552,15 @@ class ReplanProtocol:
         turn = 0
         if holder != self.uav_id:
             turn = self._proxy_rank(holder, now) + (0 if allocated else 1)
-        self._orphans[task] = (holder, now + turn * self.config.retry_s)
+        at = now + turn * self.config.retry_s
+        spoken = self._spoken.get(holder)
+        if spoken is not None and now - spoken[1] <= self._epoch_s():
+            # Another asked for this holder already (we heard it before we
+            # noticed the loss): its task, on its terms.
+            task, at = spoken[0], self._after_spoken(holder, at, now)
+            if task in self._orphans or self._flown_by_another(task, holder, now):
+                return
+        self._orphans[task] = (holder, at)
         self._event(OrphanFound(at=now, task=task, holder=holder, reason=reason))
         self._request_orphans(now)
 
@@ -555,7 +573,9 @@ class ReplanProtocol:
         heard = self.neighbours.last(holder)
         if heard is None:
             return 0
-        where, r = heard.at_time(now), self.scenario.comm_radius_m
+        # Where it was last heard: carried forward over a long silence, a
+        # frozen bridge's beacon would point far from its neighbours.
+        where, r = heard.position, self.scenario.comm_radius_m
         return sum(
             1
             for u, p in self.neighbours.positions(now).items()
@@ -572,16 +592,27 @@ class ReplanProtocol:
         (its requester may have had nobody near to give it to)."""
         mine = self._my_request.orphan_tasks if self._my_request is not None else ()
         theirs = {h: t for t, h in r.orphans}
-        cfg = self.config
-        epoch = cfg.collect_max_s + cfg.join_window_s + cfg.estimate_window_s + cfg.ack_window_s
+        for task, holder in r.orphans:  # also for a loss we notice only later
+            self._spoken[holder] = (task, now, self.uav_id in r.circle)
         for task, (holder, at) in list(self._orphans.items()):
             if task in mine or (holder not in theirs and task not in r.orphan_tasks):
                 continue
             del self._orphans[task]
             new = theirs.get(holder, task)
             if new not in mine:
-                later = math.inf if self.uav_id in r.circle else max(at, now + epoch)
-                self._orphans[new] = (holder, later)
+                self._orphans[new] = (holder, self._after_spoken(holder, at, now))
+
+    def _after_spoken(self, holder: int, at: float, now: float) -> float:
+        """When to ask for `holder`'s task, another having asked for it:
+        never by ourselves if we are in that requester's circle (a session of
+        ours that ends without the task allocated asks for it), else after
+        its epoch, if nobody we hear flies the task by then."""
+        _, when, in_circle = self._spoken[holder]
+        return math.inf if in_circle else max(at, when + self._epoch_s())
+
+    def _epoch_s(self) -> float:
+        cfg = self.config
+        return cfg.collect_max_s + cfg.join_window_s + cfg.estimate_window_s + cfg.ack_window_s
 
     def _due_orphans(self, now: float) -> tuple[tuple[int, int], ...]:
         return tuple(sorted((t, h) for t, (h, at) in self._orphans.items() if at <= now))

@@ -86,8 +86,14 @@ class LossyRelay:
         self.forwarded[d] += 1
         delay = self.rng.uniform(0.0, self.jitter_s)
         if delay > 0:
-            asyncio.get_running_loop().call_later(delay, out.transport.sendto, data, to)
+            asyncio.get_running_loop().call_later(delay, self._send_late, out, data, to)
         else:
+            out.transport.sendto(data, to)
+
+    @staticmethod
+    def _send_late(out: _Side, data: bytes, to: Addr) -> None:
+        # A datagram delayed past close() is dropped, as a closed link drops it.
+        if out.transport is not None and not out.transport.is_closing():
             out.transport.sendto(data, to)
 
     def close(self) -> None:

@@ -504,6 +504,7 @@ def _closed_loop(
                     inbox.muted.add(owner[uid].name)
                     os.kill(owner[uid].pid or 0, getattr(signal, f"SIG{todo[0]}"))
                     state.uavs[uid].bridge_down = todo[0]
+                    state.uavs[uid].down_at = time.time()
                     state.disruptions.append(
                         {"uav": uid, "signal": todo[0], "after": event.name, "wall": time.time()}
                     )

@@ -37,6 +37,11 @@ from gcs_bridge.events import (
 )
 from gcs_bridge.replan.messages import Inputs, Sid
 
+# A bridge taken down (a test's SIGKILL or SIGSTOP) is noticed at once by its
+# liveliness token, or only when the Zenoh lease (10 s) runs out for a frozen
+# one at the edge of range; then one replanning epoch (8 s at most) gives its
+# task to another. The run does not end before that: wall seconds.
+DOWN_SETTLE_S = 20.0
 
 @dataclass
 class UavRecord:
@@ -69,6 +74,7 @@ class UavRecord:
     acked: list[tuple[Sid | None, float]] = field(default_factory=list)
 
     bridge_down: str | None = None  # "KILL" / "STOP" when the test runner took it down
+    down_at: float | None = None  # wall time it was taken down
 
     def __post_init__(self) -> None:
         self.assigned = self.initial_task
@@ -215,9 +221,14 @@ class RunState:
                     self.inputs.append(event.inputs)
 
     def all_done(self, wall: float) -> bool:
+        """Every UAV done, and every bridge taken down long enough ago
+        (`DOWN_SETTLE_S`) that the others have noticed and taken its task over."""
         if self.start_wall is None or self.sim_time(wall) < max(self.faults_at_sim, default=0):
             return False
-        return all(r.done for r in self.uavs.values())
+        return all(
+            r.done and (r.down_at is None or wall - r.down_at >= DOWN_SETTLE_S)
+            for r in self.uavs.values()
+        )
 
     def progress(self, wall: float) -> str:
         """One status line; every UAV is counted once (flying, reached, exited,
