@@ -197,9 +197,10 @@ def open_sessions(sc: Scenario, report: dict[str, Any]) -> list[str]:
     bound_ms = 1000 * SESSION_BOUND_S * sc.sitl.protocol_time_scale
     opened: dict[int, float] = {}
     out = []
+    end = report.get("ended_ms")
     for ms, uid, label in report["timeline_ms"]:
-        if uid in down:
-            continue
+        if uid in down or (end is not None and ms > end):
+            continue  # a killed bridge closes nothing; after the end all stop
         if label.startswith(("request_sent", "subsystem_chosen")):
             opened.setdefault(uid, ms)
         elif label.startswith("session_closed") and uid in opened:

@@ -286,6 +286,9 @@ class ReplanProtocol:
         # relays bring them), and when: what it was given can be computed.
         self._inputs_of: dict[int, tuple[Inputs, float]] = {}
         self._computed: dict[Sid, dict[int, int | None]] = {}  # the last allocations known
+        # requester -> (its task, when): replanned by a subsystem we divided
+        # out of; we do not learn how, and do not speak for that task
+        self._elsewhere: dict[int, tuple[int, float]] = {}
         # task -> (its lost holder, when to request it unless another has)
         self._orphans: dict[int, tuple[int, float]] = {}
         self._orphan_tries: Counter[int] = Counter()
@@ -444,10 +447,19 @@ class ReplanProtocol:
         if event.reason == "timeout" and not self._should_hear(peer, now):
             return  # perhaps out of range; kept in case its token goes later
         known = self._task_of(peer, now)
-        for table in (self._handover, self._holds, self._inputs_of):
+        held = self._holds.get(peer)
+        # Ours to speak for: a UAV we heard ourselves, or one we gave a task.
+        ours = peer in self._handover or (held is not None and now - held[2] <= SILENT_MAX_S)
+        elsewhere = self._elsewhere.get(peer)
+        for table in (self._handover, self._holds, self._inputs_of, self._elsewhere):
             table.pop(peer, None)
-        if known is not None and known.task is not None and not known.done:
-            self._orphan(known.task, peer, "silent", now, allocated=known.allocated)
+        if not ours or known is None or known.task is None or known.done:
+            return
+        if not known.allocated and elsewhere is not None and elsewhere[0] == known.task and (
+            now - elsewhere[1] <= SILENT_MAX_S
+        ):
+            return  # it asked for that task in a subsystem not ours, whose outcome we lack
+        self._orphan(known.task, peer, "silent", now, allocated=known.allocated)
 
     def _task_of(self, uav: int, now: float) -> Known | None:
         """What `uav` holds by our newest knowledge of it: an allocation we
@@ -849,6 +861,12 @@ class ReplanProtocol:
         if mine is None:
             self._close(now, "not_involved")
             return
+        for sub in subs:  # requests replanned in a subsystem we are not in
+            if self.uav_id not in sub.members:
+                for c in sub.members:
+                    task = reqs[c].task if c in reqs else None
+                    if task is not None:
+                        self._elsewhere[c] = (task, now)
         owners = orphan_owners(subs, reqs)
         s.orphans = tuple(sorted(t for t, c in owners.items() if c == mine.centre))
         for t, c in owners.items():

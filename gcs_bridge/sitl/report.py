@@ -293,6 +293,9 @@ def build_report(
         ],
         "zenoh": zenoh_links(state),
         "wall_s": round(wall_s, 2),
+        # when the run was found over, ms after the injection: events after
+        # it come from the processes stopping (peers see each other leave)
+        "ended_ms": _ms_between(inj, state.ended_wall),
         "speedup": state.speedup,
         "errors": state.errors,
         "warnings": state.warnings,

@@ -512,6 +512,7 @@ def _closed_loop(
             ended = _ending(state, sitl, procs, owner, now, wall0)
             if ended is not None:
                 outcome = ended
+                state.ended_wall = now
                 break
             shown.update(state.progress(now), now)
     except _Ended as end:

@@ -108,6 +108,7 @@ class RunState:
     uavs: dict[int, UavRecord]
     faults_at_sim: Sequence[float]
     start_wall: float | None = None
+    ended_wall: float | None = None  # when the run was found over (then everything stops)
     speedup: float = 1.0
     inputs: list[Inputs] = field(default_factory=list)  # of every allocation, once each
     events: list[tuple[float, int, str]] = field(default_factory=list)  # wall, uav, label
