@@ -117,10 +117,6 @@ from planners.pipeline import Estimator, path_cost_raw
 
 log = logging.getLogger(__name__)
 
-# Session outcomes in which this agent computed (or was sent) an allocation.
-ALLOCATED = frozenset(
-    {"allocated", "confirmed", "partially_confirmed", "decided", "decided_partially"}
-)
 # A peer that went down this long after we last heard of it had left us
 # anyway: its task is not ours to speak for. Longer than the Zenoh lease
 # (10 s), after which a frozen peer's token goes.
@@ -320,7 +316,6 @@ class ReplanProtocol:
         s = self.session
         if s is None:  # orphans wait for no session of ours; one that closes requests them
             return min(self._next_beacon, t, *(at for _, at in self._orphans.values()))
-
         return min(self._next_beacon, t, s.deadline, s.next_retry)
 
     def on_timer(self, now: float) -> Output:
@@ -435,13 +430,14 @@ class ReplanProtocol:
     # -- tasks whose holder is lost ---------------------------------------------------------
 
     def _peer_lost(self, event: PeerEvent, now: float) -> None:
-        """A peer is down. If it held a task and was lost to us by silence,
-        not by flying out of range, its task is requested again.
+        """A peer is down. If it held a task, was ours to speak for (we heard
+        it, or gave it the task) and was lost by silence, not by flying out of
+        range, its task is requested again.
 
         Its token deleted means its process is gone. A timeout alone also
-        comes when a UAV flies out of radio range, so it counts only when
-        the peer's last beacon, carried forward at its velocity, puts it
-        within R of us now: a UAV that should be heard and is not.
+        comes when a UAV flies out of radio range, so it counts only when the
+        peer should be heard (`_should_hear`); if not, what we know of it is
+        kept for when its token goes.
         """
         peer = event.peer
         if event.reason == "timeout" and not self._should_hear(peer, now):

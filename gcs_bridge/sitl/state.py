@@ -43,6 +43,7 @@ from gcs_bridge.replan.messages import Inputs, Sid
 # task to another. The run does not end before that: wall seconds.
 DOWN_SETTLE_S = 20.0
 
+
 @dataclass
 class UavRecord:
     uav_id: int

@@ -177,3 +177,27 @@ def test_no_task_is_stranded_whoever_dies_at_any_phase(
     name: str, victim: int, phase: str, token: bool
 ) -> None:
     _check_grid_case(name, victim, phase, token)
+
+
+@pytest.mark.parametrize(("distance_m", "lost"), [(200.0, True), (470.0, False)])
+def test_silence_is_a_loss_only_well_inside_radio_range(distance_m: float, lost: bool) -> None:
+    """U2 falls silent (frozen: no token deletion) at `distance_m` from U1, R
+    = 500 m. Well inside R, silence means the UAV is lost and its task is
+    asked for again; near R it may only have flown out of range (the radio
+    judges positions a prediction away), and nothing is asked."""
+    from planners.scenario import parse_scenario
+
+    sc = parse_scenario({
+        "name": "silence",
+        "comm_radius_m": 500,
+        "uavs": [{"id": 1, "position_m": [0, 0], "task": 1},
+                 {"id": 2, "position_m": [distance_m, 0], "task": 2}],
+        "tasks": [{"id": 1, "position_m": [0, 900], "priority": "general"},
+                  {"id": 2, "position_m": [300, 900], "priority": "general"}],
+    })
+    fleet = build_fleet(sc, fault_at=100.0, peer_timeout_s=3.0)
+    fleet.bus.at(2.0, lambda: fleet.host.kill(2, token=False))
+    fleet.run(until=10.0)
+    found = [e for e in fleet.apps[1].events if isinstance(e, OrphanFound)]
+    assert [(e.task, e.holder, e.reason) for e in found] == (
+        [(2, 2, "silent")] if lost else [])

@@ -101,3 +101,25 @@ def test_the_task_flown_is_the_last_accepted_missions() -> None:
     state.apply(2, UploadFailed(at=6.0, initial=False, error="timeout"))
     assert (state.uavs[1].task, state.uavs[1].assigned) == (3, 3)
     assert (state.uavs[2].task, state.uavs[2].assigned) == (2, 4)  # flies its old mission
+
+
+def test_a_dropped_task_is_listed_with_its_reason() -> None:
+    """Two UAVs, three tasks: U1 (AF, 500 m of range) reaches none, U2 all.
+    One task is flown; of the others, the one U2 could reach is dropped by
+    the priority rule, the one nobody reaches for that reason."""
+    from gcs_bridge.sitl.report import dropped_tasks
+
+    sc = load_scenario(config_path("paper_4_2_2.yaml"))
+    members = (
+        MemberState(id=1, pos=(0.0, 0.0), task=1, fault=FaultType.AF, level=Level.SERIOUS,
+                    range_m=500.0),
+        MemberState(id=2, pos=(0.0, 0.0), task=2, fault=None, level=Level.HEALTHY,
+                    range_m=None),
+    )
+    est = {1: {1: (900.0, 1.0), 2: (800.0, 1.0), 3: (None, None)},
+           2: {1: (900.0, 1.0), 2: (800.0, 1.0), 3: (None, None)}}
+    inputs = Inputs((2, 1), (1, 2, 3), members, est)
+    assert dropped_tasks(inputs, {1: None, 2: 2}, sc) == [
+        {"task": 1, "reason": "priority rule: 1 UAV(s) for 2 reachable task(s)"},
+        {"task": 3, "reason": "no member can reach it"},
+    ]
