@@ -273,6 +273,10 @@ class ReplanProtocol:
         self._my_request: Request | None = None
         self._last_ack: Ack | None = None  # to re-ack when our ack was lost
         self._flying: int | None = None  # the task our last allocation gave us
+        # That task, (task,), until the vehicle side shows it or says it could
+        # not take it: a transfer under way delays it, and meanwhile the others
+        # must hear the task we are committed to, not the one we leave.
+        self._committed: tuple[int | None] | None = None
         # Who holds which task, for the tasks of UAVs that are lost: each
         # neighbour's from its beacons (task, reached, when heard), and what
         # our allocations gave the others until their beacons show it.
@@ -301,6 +305,9 @@ class ReplanProtocol:
         """The agent's own state changed (a telemetry update): the only way in for it."""
         first = self.own is None
         self.own = own
+        done = self._committed
+        if done is not None and (done[0] in (own.task, own.lost_task) or not own.takes_new):
+            self._committed = None
         if first:
             self._beacon(now)
         if own.lost_task is not None and own.lost_task != self._lost_seen:
@@ -402,7 +409,10 @@ class ReplanProtocol:
     # -- own state and beacons ----------------------------------------------------------
 
     def _own(self) -> OwnState:
+        """Our own state as we tell it: with the task we are committed to."""
         assert self.own is not None, "no own state yet"
+        if self._committed is not None and self.own.task != self._committed[0]:
+            return replace(self.own, task=self._committed[0])
         return self.own
 
     def member_state(self) -> MemberState:
@@ -1118,6 +1128,7 @@ class ReplanProtocol:
         self._expect(dec.assignment, now)
         if task != before:
             self._actions.append(Action(task, True, path))
+            self._committed = (task,)
         self._flying = task
 
     # -- the allocation ---------------------------------------------------------------------
@@ -1136,6 +1147,8 @@ class ReplanProtocol:
         new = final.get(self.uav_id)
         self._flying = new
         changed = new != me.task
+        if changed:
+            self._committed = (new,)
         path = s.paths.get(new) if changed and new is not None else None
         self._actions.append(Action(new, changed, path))
         return digest_of(final)

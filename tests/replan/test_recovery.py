@@ -201,3 +201,22 @@ def test_silence_is_a_loss_only_well_inside_radio_range(distance_m: float, lost:
     found = [e for e in fleet.apps[1].events if isinstance(e, OrphanFound)]
     assert [(e.task, e.holder, e.reason) for e in found] == (
         [(2, 2, "silent")] if lost else [])
+
+
+def test_a_member_tells_the_task_it_is_given_before_its_vehicle_flies_it() -> None:
+    """4.2.2: U1's vehicle side takes 5 s to show T2 (a transfer under way).
+    Meanwhile its beacons and joins say T2, not the T1 it leaves: a next
+    epoch must not see T2 as nobody's (a chaos run lost T2 that way), and its
+    centre's handover watch is satisfied at once."""
+    sc = load_scenario(config_path("paper_4_2_2.yaml"))
+    fleet = build_fleet(sc, fault_at=FAULT_AT)
+    fleet.apps[1].lag_s = 5.0
+    fleet.run(until=FAULT_AT + 1.0)
+    u1 = fleet.apps[1]
+    assert [a.task for a in u1.actions if a.changed] == [2]
+    assert u1.own(fleet.bus.now).task == 1  # the vehicle side still flies T1
+    assert u1.protocol.member_state().task == 2
+    centre = fleet.apps[3].protocol
+    assert 1 not in centre._handover  # its beacons already show T2
+    fleet.run(until=40.0)
+    assert not [e for a in fleet.apps.values() for e in a.events if isinstance(e, OrphanFound)]

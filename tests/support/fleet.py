@@ -34,7 +34,8 @@ PUSH_S = 0.05  # own-state updates, as telemetry would bring them
 class ScriptedAgent:
     """A `ReplanProtocol` as a MeshApp whose own state follows `own(now)`;
     it records every action and event the protocol returns. Its task is the
-    last action's from then on, as a controller that flies it would report."""
+    last action's from then on, as a controller that flies it would report
+    (`lag_s` later: a controller busy with a transfer applies it late)."""
 
     def __init__(self, protocol: ReplanProtocol, own: Callable[[float], OwnState]) -> None:
         self.protocol = protocol
@@ -42,7 +43,8 @@ class ScriptedAgent:
         self.actions: list[Action] = []
         self.events: list[Event] = []
         self._next_push = 0.0
-        self._flying: tuple[int | None] | None = None  # (task,) once an action gave one
+        self._flying: tuple[int | None, float] | None = None  # (task, when) of the last action
+        self.lag_s = 0.0
 
     @property
     def config(self) -> ProtocolConfig:
@@ -65,36 +67,38 @@ class ScriptedAgent:
         agreed = [e for e in self.events if isinstance(e, AllocationAgreed)]
         return agreed[-1].inputs if agreed else None
 
-    def _take(self, out: Output) -> list[Outgoing]:
+    def _take(self, out: Output, now: float) -> list[Outgoing]:
         self.actions.extend(out.actions)
         self.events.extend(out.events)
         for action in out.actions:
             if action.changed:
-                self._flying = (action.task,)
+                self._flying = (action.task, now)
         return list(out.send)
 
     def _own(self, now: float) -> OwnState:
         own = self.own(now)
-        return own if self._flying is None else replace(own, task=self._flying[0])
+        if self._flying is None or now < self._flying[1] + self.lag_s:
+            return own
+        return replace(own, task=self._flying[0])
 
     def start(self, now: float) -> Sequence[Outgoing]:
         self._next_push = now + PUSH_S
-        return self._take(self.protocol.update(self._own(now), now))
+        return self._take(self.protocol.update(self._own(now), now), now)
 
     def on_delivery(self, delivery: Delivery, now: float) -> Sequence[Outgoing]:
-        return self._take(self.protocol.on_delivery(delivery, now))
+        return self._take(self.protocol.on_delivery(delivery, now), now)
 
     def on_peer_event(self, event: PeerEvent, now: float) -> Sequence[Outgoing]:
-        return self._take(self.protocol.on_peer_event(event, now))
+        return self._take(self.protocol.on_peer_event(event, now), now)
 
     def on_timer(self, now: float) -> Sequence[Outgoing]:
         out: list[Outgoing] = []
         if now >= self._next_push:
             self._next_push = now + PUSH_S
-            out += self._take(self.protocol.update(self._own(now), now))
+            out += self._take(self.protocol.update(self._own(now), now), now)
         t = self.protocol.next_timer()
         if t is not None and now >= t:
-            out += self._take(self.protocol.on_timer(now))
+            out += self._take(self.protocol.on_timer(now), now)
         return out
 
     def next_timer(self) -> float | None:
