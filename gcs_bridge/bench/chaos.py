@@ -31,7 +31,7 @@ import os
 import random
 import sys
 import tempfile
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -109,16 +109,16 @@ def planned_scenario(path: Path, plan: ChaosPlan, out: Path) -> Path:
     return dest
 
 
-@dataclass
+@dataclass(frozen=True)
 class RunResult:
     seed: int
     plan: dict[str, Any]
     outcome: str
     injected: list[dict[str, Any]]  # the disruptions that happened
-    violations: list[str] = field(default_factory=list)
-    dropped: list[dict[str, Any]] = field(default_factory=list)
-    orphans: int = 0  # tasks asked for again after their holder was lost
-    wall_s: float = 0.0
+    violations: list[str]
+    dropped: list[dict[str, Any]]  # the tasks nobody flies, with the reason
+    orphans: int  # distinct tasks asked for again after their holder was lost
+    wall_s: float
 
 
 def run_one(path: Path, seed: int, out: Path) -> RunResult:
@@ -134,17 +134,15 @@ def run_one(path: Path, seed: int, out: Path) -> RunResult:
         mavlink_loss=plan.mavlink_loss, mavlink_jitter_s=plan.jitter_s,
         disrupt={u: (sig, PHASES[phase]) for u, (sig, phase) in plan.disrupt.items()} or None,
     )
-    result = RunResult(
+    return RunResult(
         seed=seed, plan=_plain(plan), outcome=report["outcome"],
         injected=[{k: d[k] for k in ("uav", "signal", "after")} for d in report["disruptions"]],
+        violations=check(planned, report, out, before),
+        dropped=last_drops(report),
+        orphans=len({label.split(" of ")[0] for ms, _, label in report["timeline_ms"]
+                     if label.startswith("orphan") and ms <= (report["ended_ms"] or math.inf)}),
         wall_s=report["wall_s"],
     )
-    result.violations = check(planned, report, out, before)
-    result.dropped = last_drops(report)
-    # distinct tasks asked for again (several agents may notice one)
-    result.orphans = len({label.split(" of ")[0] for _, _, label in report["timeline_ms"]
-                          if label.startswith("orphan")})
-    return result
 
 
 def _plain(plan: ChaosPlan) -> dict[str, Any]:
