@@ -59,7 +59,9 @@ class BusHost:
 
     `kill(uav)` removes an agent as a crash would: it stops transmitting and
     receiving; with `token=True` the others also get an immediate DOWN, as
-    Zenoh's liveliness would give them, otherwise they notice by timeout.
+    Zenoh's liveliness would give them. Otherwise (a frozen process) they
+    notice by timeout, and its token goes when Zenoh's lease runs out,
+    `lease_s` later (None: never).
     `emit(uav, out)` sends an output the harness got from an app some other
     way (a vehicle's frame, say) and re-arms its timer; `after(uav)` runs
     after every emit.
@@ -71,6 +73,7 @@ class BusHost:
         apps: dict[int, MeshApp],
         *,
         peer_timeout_s: float = 3.0,
+        lease_s: float | None = 10.0,
         after: Callable[[int], None] | None = None,
     ) -> None:
         if set(apps) != set(bus.cores):
@@ -82,6 +85,7 @@ class BusHost:
         self._armed: dict[int, float | None] = {}
         self._mon_armed: dict[int, float | None] = {}
         self.after = after
+        self.lease_s = lease_s
         bus.on_delivery = self._on_delivery
 
     def start(self) -> None:
@@ -93,8 +97,13 @@ class BusHost:
         del self.apps[uav]
         del self.monitors[uav]
         if token:
-            for other in list(self.apps):
-                self._peer(other, self.monitors[other].token(uav, False, self.bus.now))
+            self._token_gone(uav)
+        elif self.lease_s is not None:
+            self.bus.at(self.bus.now + self.lease_s, lambda: self._token_gone(uav))
+
+    def _token_gone(self, uav: int) -> None:
+        for other in list(self.apps):
+            self._peer(other, self.monitors[other].token(uav, False, self.bus.now))
 
     def _on_delivery(self, uav: int, d: Delivery, bus: VirtualBus) -> None:
         if uav not in self.apps:

@@ -41,10 +41,6 @@ class NeighbourTable:
     def heard(self, uav: int, position: Point, velocity: Point, now: float) -> None:
         self._heard[uav] = Heard(position, velocity, now)
 
-    def last(self, uav: int) -> Heard | None:
-        """The last beacon heard from `uav`, however old."""
-        return self._heard.get(uav)
-
     def forget(self, uav: int) -> None:
         self._heard.pop(uav, None)
 

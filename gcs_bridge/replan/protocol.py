@@ -47,7 +47,7 @@ falls back to the current missions. A fault during a session is handled by a
 new session afterwards (a new epoch), never mixed into the running one.
 
 Recovery after the allocation: a task whose holder is lost (its token
-gone, or silent where it should be heard), never shows it in its beacons
+gone: killed, or frozen past Zenoh's lease), never shows it in its beacons
 within `handover_s`, or reports that its vehicle did not take the mission
 (`OwnState.lost_task`) is an orphan. What the holder had is taken from the
 newest knowledge: an allocation we computed, INPUTS we heard, its beacons.
@@ -121,8 +121,6 @@ log = logging.getLogger(__name__)
 # anyway: its task is not ours to speak for. Longer than the Zenoh lease
 # (10 s), after which a frozen peer's token goes.
 SILENT_MAX_S = 30.0
-# A silent peer counts as lost only if it should be heard: well inside R.
-HEAR_MARGIN = 0.8
 
 
 @dataclass(frozen=True)
@@ -281,6 +279,8 @@ class ReplanProtocol:
         # neighbour's from its beacons (task, reached, when heard), and what
         # our allocations gave the others until their beacons show it.
         self._holds: dict[int, tuple[int | None, bool, float]] = {}
+        # where each was last heard (kept past a timeout, unlike the circle's table)
+        self._last_pos: dict[int, Point] = {}
         self._handover: dict[int, tuple[int, float]] = {}  # uav -> (task, deadline)
         # The last INPUTS heard that name each UAV (other subsystems' too, as
         # relays bring them), and when: what it was given can be computed.
@@ -344,7 +344,7 @@ class ReplanProtocol:
             self.down.discard(event.peer)
             return Output()
         self.down.add(event.peer)
-        self._peer_lost(event, now)  # before its last position is forgotten
+        self._peer_lost(event, now)
         self.neighbours.forget(event.peer)
         s = self.session
         if self.own is None or s is None or s.sid is None:
@@ -430,6 +430,7 @@ class ReplanProtocol:
             return
         if b.state.pos is not None:
             self.neighbours.heard(d.origin, b.state.pos, b.vel, now)
+            self._last_pos[d.origin] = b.state.pos
         self._holds[d.origin] = (b.state.task, b.reached, now)
         due = self._handover.get(d.origin)
         if due is not None and (b.state.task == due[0] or due[1] == math.inf):
@@ -440,23 +441,22 @@ class ReplanProtocol:
     # -- tasks whose holder is lost ---------------------------------------------------------
 
     def _peer_lost(self, event: PeerEvent, now: float) -> None:
-        """A peer is down. If it held a task, was ours to speak for (we heard
-        it, or gave it the task) and was lost by silence, not by flying out of
-        range, its task is requested again.
-
-        Its token deleted means its process is gone. A timeout alone also
-        comes when a UAV flies out of radio range, so it counts only when the
-        peer should be heard (`_should_hear`); if not, what we know of it is
-        kept for when its token goes.
+        """A peer is down. If its process is gone (its token deleted: killed,
+        or frozen until Zenoh's lease ran out) and it held a task that is ours
+        to speak for (we heard it, or gave it the task), the task is asked for
+        again. Silence alone is not enough: a UAV that flew out of range, or
+        whose predicted position jumped to a new path, is silent too (the
+        campaign found both), so a timeout only keeps what we know of it for
+        when its token goes.
         """
         peer = event.peer
-        if event.reason == "timeout" and not self._should_hear(peer, now):
-            return  # perhaps out of range; kept in case its token goes later
+        if event.reason != "token_deleted":
+            return
         known = self._task_of(peer, now)
         held = self._holds.get(peer)
-        # Ours to speak for: a UAV we heard ourselves, or one we gave a task.
         ours = peer in self._handover or (held is not None and now - held[2] <= SILENT_MAX_S)
         elsewhere = self._elsewhere.get(peer)
+        where = self._last_pos.pop(peer, None)
         for table in (self._handover, self._holds, self._inputs_of, self._elsewhere):
             table.pop(peer, None)
         if not ours or known is None or known.task is None or known.done:
@@ -465,7 +465,7 @@ class ReplanProtocol:
             now - elsewhere[1] <= SILENT_MAX_S
         ):
             return  # it asked for that task in a subsystem not ours, whose outcome we lack
-        self._orphan(known.task, peer, "silent", now, allocated=known.allocated)
+        self._orphan(known.task, peer, "silent", now, allocated=known.allocated, where=where)
 
     def _task_of(self, uav: int, now: float) -> Known | None:
         """What `uav` holds by our newest knowledge of it: an allocation we
@@ -499,20 +499,6 @@ class ReplanProtocol:
         self._computed[sid] = final
         while len(self._computed) > 16:
             del self._computed[next(iter(self._computed))]
-
-    def _should_hear(self, peer: int, now: float) -> bool:
-        """Its last beacon, as sent and carried forward to now, is well inside
-        R of us (`HEAR_MARGIN`: a prediction seconds old is metres off)."""
-        links = self.scenario.links
-        if links is not None:
-            return peer in links.get(self.uav_id, frozenset())
-        heard = self.neighbours.last(peer)
-        if heard is None:
-            return False
-        near = HEAR_MARGIN * self.scenario.comm_radius_m
-        here = self._own().position
-        return distance(heard.position, here) <= near and distance(
-            heard.at_time(now), here) <= near
 
     def _expect(self, assignment: dict[int, int | None], now: float) -> None:
         """An allocation we computed: watch that the others take up their tasks."""
@@ -553,7 +539,8 @@ class ReplanProtocol:
         return False
 
     def _orphan(
-        self, task: int, holder: int, reason: str, now: float, *, allocated: bool
+        self, task: int, holder: int, reason: str, now: float, *, allocated: bool,
+        where: Point | None = None,
     ) -> None:
         """`task` has no living holder that flies it: request it again.
         `allocated`: we know it from an allocation we computed, not only from
@@ -569,7 +556,8 @@ class ReplanProtocol:
         # wait a turn more, for those who computed its last allocation.
         turn = 0
         if holder != self.uav_id:
-            turn = self._proxy_rank(holder, now) + (0 if allocated else 1)
+            turn = self._proxy_rank(holder, where or self._last_pos.get(holder), now)
+            turn += 0 if allocated else 1
         at = now + turn * self.config.retry_s
         spoken = self._spoken.get(holder)
         if spoken is not None and now - spoken[1] <= self._epoch_s():
@@ -582,18 +570,16 @@ class ReplanProtocol:
         self._event(OrphanFound(at=now, task=task, holder=holder, reason=reason))
         self._request_orphans(now)
 
-    def _proxy_rank(self, holder: int, now: float) -> int:
-        """How many living UAVs of lower id than ours we know to be the holder's neighbours."""
+    def _proxy_rank(self, holder: int, where: Point | None, now: float) -> int:
+        """How many living UAVs of lower id than ours we know to be the
+        holder's neighbours (within R of `where` it was last heard)."""
         links = self.scenario.links
         if links is not None:
             near = links.get(holder, frozenset()) & links.get(self.uav_id, frozenset())
             return sum(1 for u in near if u < self.uav_id and u not in self.down)
-        heard = self.neighbours.last(holder)
-        if heard is None:
+        if where is None:
             return 0
-        # Where it was last heard: carried forward over a long silence, a
-        # frozen bridge's beacon would point far from its neighbours.
-        where, r = heard.position, self.scenario.comm_radius_m
+        r = self.scenario.comm_radius_m
         return sum(
             1
             for u, p in self.neighbours.positions(now).items()

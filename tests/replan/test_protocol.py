@@ -293,9 +293,10 @@ def test_members_of_a_dead_centre_divide_again_and_replan(token: bool) -> None:
     """4.2.1's centre U4 dies right after dividing: killed (its liveliness
     token goes with it) or frozen (silent until the peer timeout says it is
     gone). Its members divide again on the living requests instead of timing
-    out and agree on the reference's answer for the fleet without U4; then
-    U4's own task, which nobody flies, is asked for again, by one of its
-    neighbours only, and a survivor flies it."""
+    out and agree on the reference's answer for the fleet without U4; then,
+    once its process is known gone (at once, or when the lease ends a frozen
+    one's token), U4's own task, which nobody flies, is asked for again by
+    one of its neighbours only, and a survivor flies it."""
     from dataclasses import replace as dc_replace
 
     sc = load_scenario(config_path("paper_4_2_1.yaml"))
@@ -309,11 +310,16 @@ def test_members_of_a_dead_centre_divide_again_and_replan(token: bool) -> None:
     lost = [i for i, a in survivors.items() if any(isinstance(e, CentreLost) for e in a.events)]
     assert lost  # someone really was U4's member and noticed
     noticed = killed[0] + (0.0 if token else peer_timeout_s)
+    # U4's own task is asked for when its process is known gone: at once, or
+    # when Zenoh's lease (10 s in the harness) ends a frozen one's token
+    gone = killed[0] + (0.0 if token else fleet.host.lease_s or 0.0)
     for a in survivors.values():
         outcomes = [e.outcome for e in a.events if isinstance(e, SessionClosed)]
         assert not any(o.startswith("timeout") for o in outcomes), outcomes
-        # both epochs (the division again, then U4's task) within this bound
-        assert a.events[-1].at <= noticed + 2 * (a.config.join_window_s + 1.0)
+        divided_again = [e for e in a.events if isinstance(e, SessionClosed)
+                         and killed[0] < e.at <= noticed + a.config.join_window_s + 1.0]
+        assert divided_again or not any(isinstance(e, CentreLost) for e in a.events)
+        assert a.events[-1].at <= max(noticed, gone) + a.config.join_window_s + 1.0
         agreed = [e for e in a.events if isinstance(e, AllocationAgreed)]
         assert all(e.sid[0] != 4 for e in agreed)  # nothing from the dead centre
     without_u4 = dc_replace(

@@ -179,28 +179,30 @@ def test_no_task_is_stranded_whoever_dies_at_any_phase(
     _check_grid_case(name, victim, phase, token)
 
 
-@pytest.mark.parametrize(("distance_m", "lost"), [(200.0, True), (470.0, False)])
-def test_silence_is_a_loss_only_well_inside_radio_range(distance_m: float, lost: bool) -> None:
-    """U2 falls silent (frozen: no token deletion) at `distance_m` from U1, R
-    = 500 m. Well inside R, silence means the UAV is lost and its task is
-    asked for again; near R it may only have flown out of range (the radio
-    judges positions a prediction away), and nothing is asked."""
+def test_silence_alone_is_not_a_loss_the_end_of_the_token_is() -> None:
+    """U2 falls silent 200 m from U1 (R = 500 m): frozen, its token alive
+    until Zenoh's lease runs out (10 s). Silence alone is not a loss (a UAV
+    that flew out of range, or whose predicted position jumped to a new
+    path, is silent too: the chaos campaign found both); the token's end is,
+    and then U1 asks for U2's task."""
     from planners.scenario import parse_scenario
 
     sc = parse_scenario({
         "name": "silence",
         "comm_radius_m": 500,
         "uavs": [{"id": 1, "position_m": [0, 0], "task": 1},
-                 {"id": 2, "position_m": [distance_m, 0], "task": 2}],
+                 {"id": 2, "position_m": [200, 0], "task": 2}],
         "tasks": [{"id": 1, "position_m": [0, 900], "priority": "general"},
                   {"id": 2, "position_m": [300, 900], "priority": "general"}],
     })
     fleet = build_fleet(sc, fault_at=100.0, peer_timeout_s=3.0)
     fleet.bus.at(2.0, lambda: fleet.host.kill(2, token=False))
-    fleet.run(until=10.0)
+    fleet.run(until=11.9)
+    assert 2 in fleet.apps[1].protocol.down  # the timeout said so at 5 s
+    assert not [e for e in fleet.apps[1].events if isinstance(e, OrphanFound)]
+    fleet.run(until=20.0)
     found = [e for e in fleet.apps[1].events if isinstance(e, OrphanFound)]
-    assert [(e.task, e.holder, e.reason) for e in found] == (
-        [(2, 2, "silent")] if lost else [])
+    assert [(e.task, e.holder, e.reason, round(e.at, 1)) for e in found] == [(2, 2, "silent", 12.0)]
 
 
 def test_a_member_tells_the_task_it_is_given_before_its_vehicle_flies_it() -> None:
