@@ -279,6 +279,7 @@ class ReplanProtocol:
         # neighbour's from its beacons (task, reached, when heard), and what
         # our allocations gave the others until their beacons show it.
         self._holds: dict[int, tuple[int | None, bool, float]] = {}
+        self._left: set[int] = set()  # said they were leaving: their token's end is no loss
         # where each was last heard (kept past a timeout, unlike the circle's table)
         self._last_pos: dict[int, Point] = {}
         self._handover: dict[int, tuple[int, float]] = {}  # uav -> (task, deadline)
@@ -314,6 +315,16 @@ class ReplanProtocol:
             self._lost_seen = own.lost_task
             self._orphan(own.lost_task, self.uav_id, "mission refused", now, allocated=True)
         self._check_own(now)
+        return self._flush()
+
+    def leave(self, now: float) -> Output:
+        """This bridge is stopping on purpose: tell the neighbours, so that
+        they do not take its vehicle for lost when its token goes."""
+        if self.own is not None:
+            own = self._own()
+            vx, vy = own.velocity
+            beacon = Beacon(self.member_state(), (vx, vy), reached=own.reached, leaving=True)
+            self._send.append(_out(beacon, relay=False))
         return self._flush()
 
     def next_timer(self) -> float | None:
@@ -428,6 +439,9 @@ class ReplanProtocol:
     def _on_beacon(self, d: Delivery, b: Beacon, now: float) -> None:
         if d.envelope.hop != 0 or b.state.id != d.origin:
             return
+        if b.leaving:
+            self._left.add(d.origin)
+            return
         if b.state.pos is not None:
             self.neighbours.heard(d.origin, b.state.pos, b.vel, now)
             self._last_pos[d.origin] = b.state.pos
@@ -452,6 +466,9 @@ class ReplanProtocol:
         peer = event.peer
         if event.reason != "token_deleted":
             return
+        if peer in self._left:
+            self._left.discard(peer)
+            return  # it said goodbye: it stopped, its vehicle was not lost
         known = self._task_of(peer, now)
         held = self._holds.get(peer)
         ours = peer in self._handover or (held is not None and now - held[2] <= SILENT_MAX_S)

@@ -38,9 +38,9 @@ from gcs_bridge.events import (
 from gcs_bridge.replan.messages import Inputs, Sid
 
 # A bridge taken down (a test's SIGKILL or SIGSTOP) is noticed at once by its
-# liveliness token, or only when the Zenoh lease (10 s) runs out for a frozen
-# one at the edge of range; then one replanning epoch (8 s at most) gives its
-# task to another. The run does not end before that: wall seconds.
+# liveliness token, or when the Zenoh lease (10 s) ends a frozen one's; then
+# one replanning epoch (8 s at most) gives its task to another. The run does
+# not end before that: wall seconds.
 DOWN_SETTLE_S = 20.0
 
 

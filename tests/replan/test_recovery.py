@@ -179,23 +179,43 @@ def test_no_task_is_stranded_whoever_dies_at_any_phase(
     _check_grid_case(name, victim, phase, token)
 
 
-def test_silence_alone_is_not_a_loss_the_end_of_the_token_is() -> None:
-    """U2 falls silent 200 m from U1 (R = 500 m): frozen, its token alive
-    until Zenoh's lease runs out (10 s). Silence alone is not a loss (a UAV
-    that flew out of range, or whose predicted position jumped to a new
-    path, is silent too: the chaos campaign found both); the token's end is,
-    and then U1 asks for U2's task."""
+def two_uavs() -> Scenario:
     from planners.scenario import parse_scenario
 
-    sc = parse_scenario({
-        "name": "silence",
+    return parse_scenario({
+        "name": "two",
         "comm_radius_m": 500,
         "uavs": [{"id": 1, "position_m": [0, 0], "task": 1},
                  {"id": 2, "position_m": [200, 0], "task": 2}],
         "tasks": [{"id": 1, "position_m": [0, 900], "priority": "general"},
                   {"id": 2, "position_m": [300, 900], "priority": "general"}],
     })
-    fleet = build_fleet(sc, fault_at=100.0, peer_timeout_s=3.0)
+
+
+@pytest.mark.parametrize("says_goodbye", [True, False])
+def test_a_bridge_that_stops_on_purpose_is_not_taken_for_lost(says_goodbye: bool) -> None:
+    """U2's bridge stops (its token goes): after its goodbye beacon nobody
+    asks for its task (its vehicle flies on); without it, U1 does."""
+    fleet = build_fleet(two_uavs(), fault_at=100.0)
+
+    def stop() -> None:
+        if says_goodbye:
+            fleet.host.emit(2, fleet.apps[2].protocol.leave(fleet.bus.now).send)
+        fleet.bus.at(fleet.bus.now + 0.05, lambda: fleet.host.kill(2, token=True))
+
+    fleet.bus.at(2.0, stop)
+    fleet.run(until=10.0)
+    found = [e for e in fleet.apps[1].events if isinstance(e, OrphanFound)]
+    assert [(e.task, e.holder) for e in found] == ([] if says_goodbye else [(2, 2)])
+
+
+def test_silence_alone_is_not_a_loss_the_end_of_the_token_is() -> None:
+    """U2 falls silent 200 m from U1 (R = 500 m): frozen, its token alive
+    until Zenoh's lease runs out (10 s). Silence alone is not a loss (a UAV
+    that flew out of range, or whose predicted position jumped to a new
+    path, is silent too: the chaos campaign found both); the token's end is,
+    and then U1 asks for U2's task."""
+    fleet = build_fleet(two_uavs(), fault_at=100.0, peer_timeout_s=3.0)
     fleet.bus.at(2.0, lambda: fleet.host.kill(2, token=False))
     fleet.run(until=11.9)
     assert 2 in fleet.apps[1].protocol.down  # the timeout said so at 5 s

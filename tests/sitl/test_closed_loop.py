@@ -253,13 +253,16 @@ def sessions_end_in_bounded_time(report: dict[str, Any], bound_ms: float) -> Non
 @pytest.mark.slow
 def test_member_killed_and_member_frozen_during_allocation(tmp_path: Path) -> None:
     """SIGKILL one bridge and SIGSTOP another right after they chose their
-    subsystems: the survivors agree, nobody waits forever, the rest fly."""
+    subsystems: the survivors agree, nobody waits forever, the rest fly. The
+    frozen bridge's token goes when Zenoh's lease (10 s) runs out; then its
+    task is asked for again, in one more epoch (8 s at most)."""
     report = fly("paper_4_2_2.yaml", tmp_path,
                  disrupt={1: ("KILL", "subsystem_chosen"), 4: ("STOP", "subsystem_chosen")})
     assert report["outcome"] == "completed" and report["ok"]
     assert {d["uav"]: d["signal"] for d in report["disruptions"]} == {1: "KILL", 4: "STOP"}
     assert report["reference"]["match"]  # the survivors computed the planner's answer
-    sessions_end_in_bounded_time(report, 8000)
+    frozen_at = next(d["after_injection_ms"] for d in report["disruptions"] if d["uav"] == 4)
+    sessions_end_in_bounded_time(report, frozen_at + 10_000 + 8000)
 
 
 @pytest.mark.slow
