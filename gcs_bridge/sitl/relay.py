@@ -20,7 +20,7 @@ import asyncio
 import random
 import signal
 import threading
-from collections.abc import Sequence
+from collections.abc import Collection, Sequence
 from typing import Any
 
 from gcs_bridge.sitl.stopflag import stop_on_flag
@@ -63,12 +63,23 @@ class LossyRelay:
         assert self.vehicle_side.transport is not None
         return int(self.vehicle_side.transport.get_extra_info("sockname")[1])
 
-    async def open(self, vehicle_port: int, gcs_port: int) -> None:
-        loop = asyncio.get_running_loop()
-        await loop.create_datagram_endpoint(
+    async def open_vehicle_side(self, vehicle_port: int) -> None:
+        await asyncio.get_running_loop().create_datagram_endpoint(
             lambda: self.vehicle_side, local_addr=(HOST, vehicle_port)
         )
-        await loop.create_datagram_endpoint(lambda: self.gcs_side, local_addr=(HOST, 0))
+
+    async def open_gcs_side(self, gcs_port: int, avoid: Collection[int] = ()) -> None:
+        """On a port the system picks, but never one of `avoid`: the run's
+        fixed ports come from the same ephemeral range, and one taken here
+        would make a later relay or bridge fail to bind it (a chaos run's
+        relay did not start that way)."""
+        loop = asyncio.get_running_loop()
+        for _ in range(100):
+            await loop.create_datagram_endpoint(lambda: self.gcs_side, local_addr=(HOST, 0))
+            assert self.gcs_side.transport is not None
+            if self.gcs_side.transport.get_extra_info("sockname")[1] not in avoid:
+                break
+            self.gcs_side.transport.close()
         self.gcs_addr = (HOST, gcs_port)
 
     def forward(self, side: _Side, data: bytes) -> None:
@@ -107,11 +118,15 @@ async def open_relays(
 ) -> list[LossyRelay]:
     """One relay per (vehicle_port, gcs_port), each with its own seeded generator."""
     relays: list[LossyRelay] = []
+    fixed = {p for pair in pairs for p in pair}
     try:
-        for k, (vport, gport) in enumerate(pairs):
+        # Every fixed port first, then the system-picked ones clear of them.
+        for k, (vport, _) in enumerate(pairs):
             r = LossyRelay(loss, jitter_s, random.Random(seed * 1000 + k))
             relays.append(r)
-            await r.open(vport, gport)
+            await r.open_vehicle_side(vport)
+        for r, (_, gport) in zip(relays, pairs, strict=True):
+            await r.open_gcs_side(gport, avoid=fixed)
     except BaseException:
         for r in relays:
             r.close()

@@ -30,6 +30,8 @@ from gcs_bridge.events import (
     MockReady,
     Reached,
     RequestSent,
+    SessionClosed,
+    SubsystemChosen,
     TaskAssigned,
     Telemetry,
     UploadFailed,
@@ -63,6 +65,9 @@ class UavRecord:
     detected_at: float | None = None
     reached: bool = False
     exited: bool = False
+    # In a replanning session (from its request or division to its close): the
+    # run does not end while one is open, or a late epoch's task is cut off.
+    replanning: bool = False
     track: list[tuple[float, float]] = field(default_factory=list)
     predicted: tuple[float, float] | None = None
     new_mission: list[tuple[float, float]] | None = None
@@ -195,7 +200,12 @@ class RunState:
                 rec.dialect = event.dialect
             case Idle():
                 rec.reached = True  # nothing to fly: done as soon as it is linked
+            case SessionClosed():
+                rec.replanning = False
+            case SubsystemChosen():
+                rec.replanning = True
             case RequestSent():
+                rec.replanning = True
                 # a session id is (centre, its request number): count them
                 n = 1 + sum(1 for c, _ in self.requested_at if c == uid)
                 self.requested_at[(uid, n)] = wall
@@ -223,12 +233,14 @@ class RunState:
                     self.inputs.append(event.inputs)
 
     def all_done(self, wall: float) -> bool:
-        """Every UAV done, and every bridge taken down long enough ago
-        (`DOWN_SETTLE_S`) that the others have noticed and taken its task over."""
+        """Every UAV done, no living one in a replanning session, and every
+        bridge taken down long enough ago (`DOWN_SETTLE_S`) that the others
+        have noticed and taken its task over."""
         if self.start_wall is None or self.sim_time(wall) < max(self.faults_at_sim, default=0):
             return False
         return all(
             r.done and (r.down_at is None or wall - r.down_at >= DOWN_SETTLE_S)
+            and (r.bridge_down is not None or not r.replanning)
             for r in self.uavs.values()
         )
 
