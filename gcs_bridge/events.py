@@ -247,7 +247,7 @@ class OrphanFound(Event):
     name = "orphan"
     task: int
     holder: int
-    reason: str  # "silent", "not taken", "mission refused"
+    reason: str  # "lost" (its token went), "not taken", "mission refused"
 
     @property
     def label(self) -> str:

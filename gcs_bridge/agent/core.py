@@ -103,11 +103,6 @@ class Agent:
             self._settle(self.protocol.on_timer(now), now)
         return self._flush()
 
-    def leave(self, now: float) -> Sequence[Outgoing]:
-        """The bridge is stopping on purpose: the protocol's goodbye."""
-        self._settle(self.protocol.leave(now), now)
-        return self._flush()
-
     def next_timer(self) -> float:
         t = self.protocol.next_timer()
         s = self.session.get_timer()

@@ -41,7 +41,6 @@ log = logging.getLogger(__name__)
 
 StatusSink = Callable[[int, Event], None]
 POLL_S = 0.01  # read period of a link without a file descriptor (some serial ports)
-LEAVE_S = 0.05  # after the goodbye beacons, before the session closes
 
 
 class AgentClock:
@@ -187,10 +186,8 @@ async def run_bridges(
                 await stop.wait()
                 # A stop on purpose: say so, so the neighbours do not take
                 # these vehicles for lost when the tokens go (a crash never
-                # gets here). A moment for the frames to leave.
-                for bridge in bridges:
-                    bridge.runner.emit(bridge.agent.leave(clock()))
-                await asyncio.sleep(LEAVE_S)
+                # gets here).
+                await mesh.leave(*(bridge.agent.uav_id for bridge in bridges))
             finally:
                 watch.cancel()
                 with contextlib.suppress(asyncio.CancelledError):

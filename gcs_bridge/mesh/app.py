@@ -61,7 +61,9 @@ class BusHost:
     receiving; with `token=True` the others also get an immediate DOWN, as
     Zenoh's liveliness would give them. Otherwise (a frozen process) they
     notice by timeout, and its token goes when Zenoh's lease runs out,
-    `lease_s` later (None: never).
+    `lease_s` later (None: never). `stop(uav)` is a stop on purpose: its
+    leaving token first, then its token's end, as `AsyncMesh.leave` and
+    `remove_agent` give them.
     `emit(uav, out)` sends an output the harness got from an app some other
     way (a vehicle's frame, say) and re-arms its timer; `after(uav)` runs
     after every emit.
@@ -100,6 +102,12 @@ class BusHost:
             self._token_gone(uav)
         elif self.lease_s is not None:
             self.bus.at(self.bus.now + self.lease_s, lambda: self._token_gone(uav))
+
+    def stop(self, uav: int) -> None:
+        for other in self.apps:
+            if other != uav:
+                self._peer(other, self.monitors[other].leaving(uav, True, self.bus.now))
+        self.kill(uav, token=True)
 
     def _token_gone(self, uav: int) -> None:
         for other in list(self.apps):

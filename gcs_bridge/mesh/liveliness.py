@@ -7,7 +7,13 @@ milliseconds; the timeout catches a frozen peer whose token survives until the
 Zenoh lease expires, and peers seen only over the radio.
 
 A peer whose token was deleted is not revived by a late frame still in flight
-(that would make DOWN flap); only a new token revives it. Tokens are not
+(that would make DOWN flap); only a new token revives it. A peer that stops on
+purpose first declares a second, "leaving" token (`leaving`): it is DOWN with
+reason "left" at once, and its token's end that follows says nothing more. The
+goodbye travels as the token does, so whoever sees the token go saw the
+goodbye before it (one liveliness subscriber, one session's declarations in
+order); a goodbye sent as a frame missed the peers out of radio range, which
+still saw the token go. Tokens are not
 authenticated (Zenoh liveliness carries no swarm tag), so a token alone only
 marks a peer UP until the timeout; the layer above should treat UP as a hint
 and DOWN as final for the current epoch.
@@ -28,7 +34,7 @@ class PeerState(StrEnum):
 class PeerEvent:
     peer: int
     state: PeerState
-    reason: str  # "token", "heard", "token_deleted", "timeout"
+    reason: str  # "token", "heard", "token_deleted", "timeout", "left"
     at: float
 
 
@@ -41,6 +47,7 @@ class PeerMonitor:
         self._last: dict[int, float] = {}  # peer -> last evidence of life
         self._up: set[int] = set()
         self._token_dead: set[int] = set()
+        self._leaving: set[int] = set()  # their leaving token is present
 
     @property
     def alive(self) -> frozenset[int]:
@@ -56,6 +63,8 @@ class PeerMonitor:
         if peer == self.own_id:
             return []
         if present:
+            if peer in self._leaving:
+                return []  # a stopping peer's token, seen late (history)
             self._token_dead.discard(peer)
             self._last[peer] = max(now, self._last.get(peer, now))
             return self._mark_up(peer, "token", now)
@@ -66,6 +75,24 @@ class PeerMonitor:
             return [PeerEvent(peer, PeerState.DOWN, "token_deleted", now)]
         self._token_dead.add(peer)
         return self._mark_down(peer, "token_deleted", now)
+
+    def leaving(self, peer: int, present: bool, now: float) -> list[PeerEvent]:
+        """`peer`'s leaving token appeared (it stops on purpose) or went (its
+        session closed: a new process of that id may come)."""
+        if peer == self.own_id:
+            return []
+        if not present:
+            self._leaving.discard(peer)
+            return []
+        self._leaving.add(peer)
+        known = peer in self._last and peer not in self._token_dead
+        self._token_dead.add(peer)
+        if peer in self._up:
+            self._up.discard(peer)
+        elif not known:
+            return []
+        # Also when down by timeout already: its knowledge can go now.
+        return [PeerEvent(peer, PeerState.DOWN, "left", now)]
 
     def poll(self, now: float) -> list[PeerEvent]:
         events: list[PeerEvent] = []

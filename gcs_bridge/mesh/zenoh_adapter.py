@@ -237,6 +237,8 @@ class ZenohLink:
     dst: str
 
 
+LEAVING = "leaving"  # the last chunk of a stopping agent's second token
+LEAVE_S = 0.05  # after the leaving tokens, before the session closes
 NO_PEER_WARNING_S = 10.0  # a bridge alone this long after opening says so
 
 
@@ -250,6 +252,7 @@ class MeshAgent:
         self.deliveries: asyncio.Queue[Delivery] = asyncio.Queue()
         self.peer_events: asyncio.Queue[PeerEvent] = asyncio.Queue()
         self._token: Any = None
+        self._leaving: Any = None  # its leaving token, once it stops on purpose
         self.closed = False
         self._on_delivery: Callable[[Delivery], None] | None = None
         self._on_event: Callable[[PeerEvent], None] | None = None
@@ -374,7 +377,9 @@ class AsyncMesh:
             )
             self._subs.append(
                 self._session.liveliness().declare_subscriber(
-                    f"{self.alive_prefix}/*", self._on_token, history=True
+                    # One subscriber for both tokens, so that a peer's leaving
+                    # token is seen before its alive token's end.
+                    f"{self.alive_prefix}/**", self._on_token, history=True
                 )
             )
         except BaseException:
@@ -446,13 +451,33 @@ class AsyncMesh:
         agent._token = self._session.liveliness().declare_token(f"{self.alive_prefix}/{uav_id}")
         return agent
 
+    async def leave(self, *uav_ids: int) -> None:
+        """These agents stop on purpose: declare their leaving tokens, so that
+        the peers take the end of their tokens that follows for no loss, and
+        give the declarations `LEAVE_S` to leave before anything closes."""
+        if self._session is None:
+            return
+        now = self.clock()
+        for uav_id in uav_ids:
+            agent = self.agents.get(uav_id)
+            if agent is None or agent._leaving is not None:
+                continue
+            agent._leaving = self._session.liveliness().declare_token(
+                f"{self.alive_prefix}/{uav_id}/{LEAVING}"
+            )
+            for other in self.agents.values():
+                if other is not agent:
+                    other._peer_events(other.monitor.leaving(uav_id, True, now))
+        await asyncio.sleep(LEAVE_S)
+
     def remove_agent(self, uav_id: int) -> None:
         agent = self.agents.pop(uav_id, None)
         if agent is None:
             return
         agent.closed = True
-        if agent._token is not None:
-            agent._token.undeclare()
+        for token in (agent._token, agent._leaving):
+            if token is not None:
+                token.undeclare()
         now = self.clock()
         for other in self.agents.values():
             other._peer_events(other.monitor.token(uav_id, False, now))
@@ -501,14 +526,16 @@ class AsyncMesh:
             self._schedule(data)
 
     def _token_change(self, key: str, present: bool) -> None:
-        try:
-            peer = int(key.rsplit("/", 1)[1])
-        except ValueError:
+        # <alive prefix>/<id>, and <alive prefix>/<id>/leaving once it stops
+        chunks = key.removeprefix(self.alive_prefix + "/").split("/")
+        leaving = chunks[1:] == [LEAVING]
+        if not chunks[0].isdigit() or not (leaving or len(chunks) == 1):
             log.debug("ignoring liveliness key %s", key)
             return
-        now = self.clock()
+        peer, now = int(chunks[0]), self.clock()
         for agent in self.agents.values():
-            agent._peer_events(agent.monitor.token(peer, present, now))
+            change = agent.monitor.leaving if leaving else agent.monitor.token
+            agent._peer_events(change(peer, present, now))
 
     async def _poll_peers(self) -> None:
         alone = True

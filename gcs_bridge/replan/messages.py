@@ -63,9 +63,6 @@ class Beacon(_Message, frozen=True, tag="beacon"):
     # At its task's last waypoint: the task is done, and is nobody's to take
     # over when this UAV falls silent.
     reached: bool = False
-    # Its bridge is stopping on purpose (its vehicle flies on by itself): its
-    # token's end that follows is no loss.
-    leaving: bool = False
 
 
 class Request(_Message, frozen=True, tag="request"):

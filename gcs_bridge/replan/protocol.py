@@ -279,7 +279,6 @@ class ReplanProtocol:
         # neighbour's from its beacons (task, reached, when heard), and what
         # our allocations gave the others until their beacons show it.
         self._holds: dict[int, tuple[int | None, bool, float]] = {}
-        self._left: set[int] = set()  # said they were leaving: their token's end is no loss
         # where each was last heard (kept past a timeout, unlike the circle's table)
         self._last_pos: dict[int, Point] = {}
         self._handover: dict[int, tuple[int, float]] = {}  # uav -> (task, deadline)
@@ -315,16 +314,6 @@ class ReplanProtocol:
             self._lost_seen = own.lost_task
             self._orphan(own.lost_task, self.uav_id, "mission refused", now, allocated=True)
         self._check_own(now)
-        return self._flush()
-
-    def leave(self, now: float) -> Output:
-        """This bridge is stopping on purpose: tell the neighbours, so that
-        they do not take its vehicle for lost when its token goes."""
-        if self.own is not None:
-            own = self._own()
-            vx, vy = own.velocity
-            beacon = Beacon(self.member_state(), (vx, vy), reached=own.reached, leaving=True)
-            self._send.append(_out(beacon, relay=False))
         return self._flush()
 
     def next_timer(self) -> float | None:
@@ -439,9 +428,6 @@ class ReplanProtocol:
     def _on_beacon(self, d: Delivery, b: Beacon, now: float) -> None:
         if d.envelope.hop != 0 or b.state.id != d.origin:
             return
-        if b.leaving:
-            self._left.add(d.origin)
-            return
         if b.state.pos is not None:
             self.neighbours.heard(d.origin, b.state.pos, b.vel, now)
             self._last_pos[d.origin] = b.state.pos
@@ -461,14 +447,12 @@ class ReplanProtocol:
         again. Silence alone is not enough: a UAV that flew out of range, or
         whose predicted position jumped to a new path, is silent too (the
         campaign found both), so a timeout only keeps what we know of it for
-        when its token goes.
+        when its token goes. A peer that "left" stopped on purpose (its
+        leaving token came first): its vehicle flies on, nothing is lost.
         """
         peer = event.peer
-        if event.reason != "token_deleted":
+        if event.reason not in ("token_deleted", "left"):
             return
-        if peer in self._left:
-            self._left.discard(peer)
-            return  # it said goodbye: it stopped, its vehicle was not lost
         known = self._task_of(peer, now)
         held = self._holds.get(peer)
         ours = peer in self._handover or (held is not None and now - held[2] <= SILENT_MAX_S)
@@ -476,13 +460,15 @@ class ReplanProtocol:
         where = self._last_pos.pop(peer, None)
         for table in (self._handover, self._holds, self._inputs_of, self._elsewhere):
             table.pop(peer, None)
-        if not ours or known is None or known.task is None or known.done:
+        if event.reason == "left" or not ours or known is None or known.task is None or (
+            known.done
+        ):
             return
         if not known.allocated and elsewhere is not None and elsewhere[0] == known.task and (
             now - elsewhere[1] <= SILENT_MAX_S
         ):
             return  # it asked for that task in a subsystem not ours, whose outcome we lack
-        self._orphan(known.task, peer, "silent", now, allocated=known.allocated, where=where)
+        self._orphan(known.task, peer, "lost", now, allocated=known.allocated, where=where)
 
     def _task_of(self, uav: int, now: float) -> Known | None:
         """What `uav` holds by our newest knowledge of it: an allocation we

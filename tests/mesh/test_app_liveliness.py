@@ -100,6 +100,37 @@ def test_a_frozen_peer_whose_lease_runs_out_is_said_down_again_as_gone() -> None
     assert m.alive == frozenset()
 
 
+def test_a_peer_that_leaves_is_down_as_left_and_its_token_end_says_nothing() -> None:
+    """Its leaving token first: DOWN "left" (also when silent already, so
+    that what is known of it goes); the token's end after it is no news, a
+    late frame does not revive it, its alive token seen late (history) does
+    not either; a new process of that id, after the leaving token went, does."""
+    m = PeerMonitor(1, timeout_s=2.0)
+    m.heard(2, 0.0)
+    m.heard(3, 0.0)
+    assert [e.reason for e in m.poll(2.5)] == ["timeout", "timeout"]
+    m.heard(2, 2.6)
+    assert [(e.peer, e.state, e.reason) for e in m.leaving(2, True, 3.0)] == [
+        (2, PeerState.DOWN, "left")]
+    assert [(e.peer, e.reason) for e in m.leaving(3, True, 3.0)] == [(3, "left")]
+    assert m.leaving(4, True, 3.0) == []  # never heard of
+    assert m.token(2, False, 3.1) == [] and m.token(3, False, 3.1) == []
+    assert m.heard(2, 3.2) == [] and m.token(2, True, 3.3) == []
+    assert m.leaving(2, False, 3.4) == []
+    assert [e.reason for e in m.token(2, True, 5.0)] == ["token"]
+    assert m.alive == frozenset({2})
+
+
+def test_stop_on_purpose_against_kill_on_the_bus() -> None:
+    h = host(CHAIN[:3], 150.0)
+    h.bus.run(until=0.5)
+    h.stop(2)
+    h.kill(3, token=True)
+    h.bus.run(until=10.0)
+    downs = [(e.peer, e.reason) for e in h.events[1] if e.state is PeerState.DOWN]
+    assert downs == [(2, "left"), (3, "token_deleted")]
+
+
 def test_hundred_agents_on_virtual_time() -> None:
     # Table 1 scale: 100 agents, 3 beacons each, tables equal the reference.
     rng = np.random.default_rng(100)

@@ -260,6 +260,38 @@ def test_frozen_process_reported_down_by_timeout() -> None:
     assert (events[-1].peer, events[-1].reason) == (2, "timeout")
 
 
+async def _watch_stop(on_purpose: bool) -> list[tuple[int, str]]:
+    """A peer session's agent stops, on purpose (`AsyncMesh.leave` first) or
+    not, and its session closes: what the watching agent is told."""
+    cfg = MeshConfig(swarm="leave", key=KEY)
+    tcp = lambda port: ZenohSettings(listen=(f"tcp/127.0.0.1:{port}",))  # noqa: E731
+    async with listening(cfg, tcp, peer_timeout_s=5.0) as (mesh, port):
+        watcher = mesh.add_agent(1, lambda _t: (0.0, 0.0))
+        other = AsyncMesh(cfg, ZenohSettings(connect=(f"tcp/127.0.0.1:{port}",)))
+        await other.open()
+        try:
+            other.add_agent(2, lambda _t: (0.0, 0.0))
+            up = await asyncio.wait_for(watcher.peer_events.get(), 10)
+            assert (up.peer, up.state) == (2, PeerState.UP)
+            if on_purpose:
+                await other.leave(2)
+        finally:
+            await other.aclose()
+        down = await asyncio.wait_for(watcher.peer_events.get(), 10)
+        await asyncio.sleep(0.5)  # nothing more may follow the first DOWN
+        events = [(down.peer, down.reason)]
+        while not watcher.peer_events.empty():
+            e = watcher.peer_events.get_nowait()
+            events.append((e.peer, e.reason))
+        return events
+
+
+@pytest.mark.parametrize("on_purpose", [True, False])
+def test_a_peer_that_stops_on_purpose_is_left_not_lost(on_purpose: bool) -> None:
+    events = asyncio.run(_watch_stop(on_purpose))
+    assert events == [(2, "left" if on_purpose else "token_deleted")]
+
+
 def _make_certs(d: Path) -> dict[str, str]:
     def run(*args: str) -> None:
         subprocess.run(["openssl", *args], cwd=d, check=True, capture_output=True, timeout=60)

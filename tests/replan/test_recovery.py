@@ -192,21 +192,24 @@ def two_uavs() -> Scenario:
     })
 
 
-@pytest.mark.parametrize("says_goodbye", [True, False])
-def test_a_bridge_that_stops_on_purpose_is_not_taken_for_lost(says_goodbye: bool) -> None:
-    """U2's bridge stops (its token goes): after its goodbye beacon nobody
-    asks for its task (its vehicle flies on); without it, U1 does."""
-    fleet = build_fleet(two_uavs(), fault_at=100.0)
-
-    def stop() -> None:
-        if says_goodbye:
-            fleet.host.emit(2, fleet.apps[2].protocol.leave(fleet.bus.now).send)
-        fleet.bus.at(fleet.bus.now + 0.05, lambda: fleet.host.kill(2, token=True))
-
-    fleet.bus.at(2.0, stop)
-    fleet.run(until=10.0)
+@pytest.mark.parametrize("away", [False, True])
+@pytest.mark.parametrize("on_purpose", [True, False])
+def test_a_bridge_that_stops_on_purpose_is_not_taken_for_lost(on_purpose: bool, away: bool) -> None:
+    """U2's bridge stops at 8 s (its token goes). Stopped on purpose (its
+    leaving token first), nobody asks for its task, as its vehicle flies on;
+    killed, U1 does. Also when U2 flew out of U1's radio range (500 m) 4 s
+    before: U1 still speaks for the UAV it heard lately, and the goodbye
+    reaches it as the token's end does (a goodbye beacon did not: CI found
+    that at the end of a 4.2.1 run)."""
+    velocities = {2: (100.0, 0.0)} if away else None  # from 200 m: out of range at 3 s
+    fleet = build_fleet(two_uavs(), fault_at=100.0, velocities=velocities)
+    fleet.bus.at(8.0, lambda: fleet.host.stop(2) if on_purpose else fleet.host.kill(2))
+    fleet.run(until=9.0)
+    assert 2 in fleet.apps[1].protocol.down
+    assert any(e.reason == "timeout" for e in fleet.host.events[1]) == away
     found = [e for e in fleet.apps[1].events if isinstance(e, OrphanFound)]
-    assert [(e.task, e.holder) for e in found] == ([] if says_goodbye else [(2, 2)])
+    assert [(e.task, e.holder, e.reason) for e in found] == (
+        [] if on_purpose else [(2, 2, "lost")])
 
 
 def test_silence_alone_is_not_a_loss_the_end_of_the_token_is() -> None:
@@ -222,7 +225,7 @@ def test_silence_alone_is_not_a_loss_the_end_of_the_token_is() -> None:
     assert not [e for e in fleet.apps[1].events if isinstance(e, OrphanFound)]
     fleet.run(until=20.0)
     found = [e for e in fleet.apps[1].events if isinstance(e, OrphanFound)]
-    assert [(e.task, e.holder, e.reason, round(e.at, 1)) for e in found] == [(2, 2, "silent", 12.0)]
+    assert [(e.task, e.holder, e.reason, round(e.at, 1)) for e in found] == [(2, 2, "lost", 12.0)]
 
 
 def test_a_member_tells_the_task_it_is_given_before_its_vehicle_flies_it() -> None:

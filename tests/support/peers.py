@@ -80,6 +80,7 @@ async def run_agents(
             apps[i] = ScriptedAgent(ReplanProtocol(i, sc, estimate, config), own)
             tasks.append(asyncio.create_task(run_app(agent, apps[i], stop)))
         await asyncio.sleep(max(0.0, until - time.time()))
+        await mesh.leave(*ids)  # as a bridge host stops: no peer takes these for lost
         stop.set()
         for t in tasks:
             with contextlib.suppress(asyncio.CancelledError):
