@@ -86,34 +86,40 @@ class _Problem:
         self.max_turn = math.radians(max_turn_deg)
 
     def evaluate(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(cost, violation) of each row of x, shape (particles, 2·inner)."""
+        """(cost, violation) of each row of x, shape (particles, 2·inner).
+
+        Written on x and y apart: the sums over a pair of coordinates are
+        then one addition instead of a reduction, which made the many small
+        arrays of a swarm twice as slow (the results are the same bits)."""
         n = x.shape[0]
         inner = x.reshape(n, -1, 2)
-        pts = np.concatenate(
-            [np.broadcast_to(self.start, (n, 1, 2)), inner, np.broadcast_to(self.goal, (n, 1, 2))],
-            axis=1,
-        )
-        a, b = pts[:, :-1, :], pts[:, 1:, :]
-        d = b - a
-        legs = np.hypot(d[..., 0], d[..., 1])
+        m = inner.shape[1] + 2
+        px, py = np.empty((n, m)), np.empty((n, m))
+        px[:, 0], py[:, 0] = self.start
+        px[:, -1], py[:, -1] = self.goal
+        px[:, 1:-1], py[:, 1:-1] = inner[..., 0], inner[..., 1]
+        ax, ay = px[:, :-1], py[:, :-1]
+        dx, dy = px[:, 1:] - ax, py[:, 1:] - ay
+        legs = np.hypot(dx, dy)
         length = legs.sum(axis=1)
         cost = self.c1 * length
         if len(self.tr2):
-            q = pts[:, 1:, None, :] - self.txy[None, None, :, :]
-            cost = cost + self.c2 * np.exp(-(q**2).sum(axis=-1) / self.tr2).sum(axis=(1, 2))
+            qx = px[:, 1:, None] - self.txy[:, 0]
+            qy = py[:, 1:, None] - self.txy[:, 1]
+            cost = cost + self.c2 * np.exp(-(qx * qx + qy * qy) / self.tr2).sum(axis=(1, 2))
         viol = np.zeros(n)
         if len(self.cr):
-            e = self.cxy[None, None, :, :] - a[:, :, None, :]
-            l2 = np.maximum((d**2).sum(axis=-1), 1e-12)[:, :, None]
-            t = np.clip((e * d[:, :, None, :]).sum(axis=-1) / l2, 0.0, 1.0)
-            p = e - t[..., None] * d[:, :, None, :]
-            dist = np.hypot(p[..., 0], p[..., 1])
-            viol += np.maximum(self.cr[None, None, :] - dist, 0.0).sum(axis=(1, 2))
-        u, v = d[:, :-1, :], d[:, 1:, :]
+            ex = self.cxy[:, 0] - ax[:, :, None]
+            ey = self.cxy[:, 1] - ay[:, :, None]
+            dxc, dyc = dx[:, :, None], dy[:, :, None]
+            l2 = np.maximum(dx * dx + dy * dy, 1e-12)[:, :, None]
+            t = np.clip((ex * dxc + ey * dyc) / l2, 0.0, 1.0)
+            dist = np.hypot(ex - t * dxc, ey - t * dyc)
+            viol += np.maximum(self.cr - dist, 0.0).sum(axis=(1, 2))
         nu = np.maximum(legs[:, :-1], 1e-12)
         nv = np.maximum(legs[:, 1:], 1e-12)
-        cos = np.clip((u * v).sum(axis=-1) / (nu * nv), -1.0, 1.0)
-        turn = np.arccos(cos)
+        dot = dx[:, :-1] * dx[:, 1:] + dy[:, :-1] * dy[:, 1:]
+        turn = np.arccos(np.clip(dot / (nu * nv), -1.0, 1.0))
         # Scaled to metres (1 rad ~ 100 m) so the violations are comparable.
         viol += 100.0 * np.maximum(turn - self.max_turn, 0.0).sum(axis=1)
         viol += np.maximum(length - self.range_m, 0.0)
@@ -212,7 +218,7 @@ def refine_path(
 
     def best_index() -> int:
         # Feasible first, then by cost (or violation); ties to the lowest index.
-        return min(range(n), key=lambda k: (pviol[k] > 0.0, pviol[k] or pcost[k], k))
+        return int(np.lexsort((np.where(pviol > 0.0, pviol, pcost), pviol > 0.0))[0])
 
     g = best_index()
     for _ in range(options.iterations):
