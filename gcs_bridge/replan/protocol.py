@@ -165,10 +165,14 @@ class ProtocolConfig:
 
     beacon_period_s: float = 0.25
     neighbour_timeout_s: float = 2.0  # a neighbour not heard for this long is gone
-    # Collect requests until none came for request_window_s (> 2 hops of
-    # delay), at most collect_max_s: faults that strike together are detected
-    # up to a telemetry period apart and belong in one epoch.
-    request_window_s: float = 0.15
+    # Collect requests until none came for request_window_s, at most
+    # collect_max_s: faults that strike together belong in one epoch. Their
+    # requests reach every agent that divides on them within two hops of
+    # radio delay (10 ms each in the emulation) plus the spread of their
+    # detection (up to 13 ms measured: each bridge reacts to its vehicle's
+    # next telemetry message); 60 ms is twice that. It was 150 ms, which was
+    # half of the 4.2.2 loop's fault-to-ACK time.
+    request_window_s: float = 0.06
     collect_max_s: float = 1.0
     join_window_s: float = 1.0  # centre: wait at most this for expected joins
     estimate_window_s: float = 2.0  # centre: wait at most this for estimates
