@@ -167,7 +167,8 @@ def check_common(report: dict[str, Any]) -> None:
     assert report["replan_latency_ms"] is None or report["replan_latency_ms"] > 0
     # No bridge was lost, so no task was taken for orphaned (CI once saw the
     # bridges' stop at the end taken for losses, under load).
-    assert not [e for e in report["timeline_ms"] if e[2].startswith("orphan")], report
+    orphans = [e for e in report["timeline_ms"] if e[2].startswith("orphan")]
+    assert not orphans, orphans
 
 
 def test_paper_4_2_2_flies_table_11(tmp_path: Path) -> None:
