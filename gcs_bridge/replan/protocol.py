@@ -461,18 +461,17 @@ class ReplanProtocol:
         held = self._holds.get(peer)
         ours = peer in self._handover or (held is not None and now - held[2] <= SILENT_MAX_S)
         elsewhere = self._elsewhere.get(peer)
-        where = self._last_pos.pop(peer, None)
         for table in (self._handover, self._holds, self._inputs_of, self._elsewhere):
             table.pop(peer, None)
-        if event.reason == "left" or not ours or known is None or known.task is None or (
-            known.done
-        ):
-            return
-        if not known.allocated and elsewhere is not None and elsewhere[0] == known.task and (
-            now - elsewhere[1] <= SILENT_MAX_S
-        ):
-            return  # it asked for that task in a subsystem not ours, whose outcome we lack
-        self._orphan(known.task, peer, "lost", now, allocated=known.allocated, where=where)
+        # It asked for that task in a subsystem not ours, whose outcome we lack.
+        asked_elsewhere = known is not None and not known.allocated and (
+            elsewhere is not None and elsewhere[0] == known.task
+            and now - elsewhere[1] <= SILENT_MAX_S
+        )
+        if (event.reason == "token_deleted" and ours and known is not None
+                and known.task is not None and not known.done and not asked_elsewhere):
+            self._orphan(known.task, peer, "lost", now, allocated=known.allocated)
+        self._last_pos.pop(peer, None)  # after: the turns to ask go by where it was
 
     def _task_of(self, uav: int, now: float) -> Known | None:
         """What `uav` holds by our newest knowledge of it: an allocation we
@@ -546,8 +545,7 @@ class ReplanProtocol:
         return False
 
     def _orphan(
-        self, task: int, holder: int, reason: str, now: float, *, allocated: bool,
-        where: Point | None = None,
+        self, task: int, holder: int, reason: str, now: float, *, allocated: bool
     ) -> None:
         """`task` has no living holder that flies it: request it again.
         `allocated`: we know it from an allocation we computed, not only from
@@ -563,7 +561,7 @@ class ReplanProtocol:
         # wait a turn more, for those who computed its last allocation.
         turn = 0
         if holder != self.uav_id:
-            turn = self._proxy_rank(holder, where or self._last_pos.get(holder), now)
+            turn = self._proxy_rank(holder, self._last_pos.get(holder), now)
             turn += 0 if allocated else 1
         at = now + turn * self.config.retry_s
         spoken = self._spoken.get(holder)
