@@ -4,7 +4,7 @@
 asyncio host in `gcs_bridge.agent.host`, or a virtual-time harness in the
 tests) on one clock:
 
-- `receive_mavlink(message, now)`: a frame from the vehicle;
+- `receive_mavlink(messages, now)`: the frames read from the vehicle;
 - `on_delivery`, `on_peer_event`, `on_timer`, `next_timer`: the mesh side,
   the `gcs_bridge.mesh.app.MeshApp` interface, so the mesh hosts run it;
 - after any input the host sends the returned mesh messages and drains
@@ -68,9 +68,14 @@ class Agent:
 
     # -- the vehicle side ---------------------------------------------------------------
 
-    def receive_mavlink(self, m: MavMessage, now: float) -> Sequence[Outgoing]:
-        self.session.receive(m, now)
-        self.controller.receive(m, now)
+    def receive_mavlink(self, messages: Sequence[MavMessage], now: float) -> Sequence[Outgoing]:
+        """Frames read from the vehicle at once, settled together: a vehicle
+        sends HEARTBEAT and its battery back to back, and judging the fault
+        on the first alone would cost a path estimate that the second makes
+        moot (and hold the request back while it runs)."""
+        for m in messages:
+            self.session.receive(m, now)
+            self.controller.receive(m, now)
         self._settle(None, now)
         return self._flush()
 

@@ -31,7 +31,7 @@ from gcs_bridge.agent.controller import Flight
 from gcs_bridge.agent.core import Agent
 from gcs_bridge.events import BridgesReady, Event, ZenohLinks
 from gcs_bridge.mavlink.link import MavlinkAdapter
-from gcs_bridge.mesh.app import AppRunner, Outgoing
+from gcs_bridge.mesh.app import AppRunner
 from gcs_bridge.mesh.zenoh_adapter import AsyncMesh, MeshAgent, ZenohLink
 from planners.estimation import path_estimator
 from planners.exact import warm_up
@@ -81,11 +81,7 @@ class _Bridge:
             self._read()
 
     def _read(self) -> None:
-        now = self.runner.clock()
-        out: list[Outgoing] = []
-        for m in self.link.receive_all():
-            out.extend(self.agent.receive_mavlink(m, now))
-        self.runner.emit(out)
+        self.runner.emit(self.agent.receive_mavlink(self.link.receive_all(), self.runner.clock()))
         if self._fd is None:
             self._poll = self._loop.call_later(POLL_S, self._read)
 

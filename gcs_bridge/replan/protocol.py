@@ -269,8 +269,9 @@ class ReplanProtocol:
         self.dropped: Counter[str] = Counter()  # invalid messages, by kind
         self._request_no = 0
         self._seen: tuple[FaultType, Level, str] | None = None  # the fault state handled
-        # own task -> (estimate, cost) that made this UAV ask, kept for the epoch
-        self._asked_with: tuple[int, PathEstimate, float] | None = None
+        # (own task, from where, estimate, cost) that made this UAV ask, kept
+        # for the epoch
+        self._asked_with: tuple[int, Point, PathEstimate, float] | None = None
         self._next_beacon = math.inf
         self._my_request: Request | None = None
         self._last_ack: Ack | None = None  # to re-ack when our ack was lost
@@ -327,7 +328,9 @@ class ReplanProtocol:
         s = self.session
         if s is None:  # orphans wait for no session of ours; one that closes requests them
             return min(self._next_beacon, t, *(at for _, at in self._orphans.values()))
-        return min(self._next_beacon, t, s.deadline, s.next_retry)
+        # Estimates to make ahead are due at once (the session's opening is past).
+        ahead = s.opened_at if s.ahead else math.inf
+        return min(self._next_beacon, t, s.deadline, s.next_retry, ahead)
 
     def on_timer(self, now: float) -> Output:
         if self.own is None:
@@ -341,6 +344,13 @@ class ReplanProtocol:
             self._retry(s, now)
         if s is not None and self.session is s and now >= s.deadline:
             self._deadline(s, now)
+        s = self.session
+        if s is not None and s.ahead and not self._send:
+            # Nothing else to do: one estimate of a task the roster will
+            # likely list (one per call, so that deliveries come in between).
+            t = s.ahead.pop(0)
+            if self._estimable(s, t):
+                self._path_to(s, t)
         return self._flush()
 
     def on_peer_event(self, event: PeerEvent, now: float) -> Output:
@@ -653,15 +663,27 @@ class ReplanProtocol:
         st = self._own()
         if st.fault_type is FaultType.NF:
             return True
-        if st.fault_type is FaultType.AF and st.task is not None:
-            est = self.estimate(self.member_state().to_uav(self.scenario.params),
-                                self.tasks[st.task])
-            # Kept for this epoch's estimates: the allocation must judge the
-            # task with the same estimate that made this UAV ask (a later one,
-            # from further along, may say the task is reachable after all).
-            self._asked_with = (st.task, est, path_cost_raw(est, self.scenario))
-            return est.length_m > st.range_m
-        return False
+        if st.fault_type is not FaultType.AF or st.task is None:
+            return False
+        asked = self._asked_with
+        if asked is not None and asked[:2] == (st.task, st.position):
+            # One telemetry update can raise several assessments (system
+            # status, then battery): the path from here is the same.
+            return asked[2].length_m > st.range_m
+        opened_here = self.session is None or self.session.pos == st.position
+        if opened_here and distance(st.position, self.tasks[st.task].position) > st.range_m:
+            # No path is shorter than the straight line: ask at once, without
+            # the RRT* that would hold the request (and every relay through
+            # this process) back. The session it opens estimates the task from
+            # this same position.
+            self._asked_with = None
+            return True
+        est = self.estimate(self.member_state().to_uav(self.scenario.params), self.tasks[st.task])
+        # Kept for this epoch's estimates: the allocation must judge the task
+        # with the same estimate that made this UAV ask (a later one, from
+        # further along, may say the task is reachable after all).
+        self._asked_with = (st.task, st.position, est, path_cost_raw(est, self.scenario))
+        return est.length_m > st.range_m
 
     def _check_own(self, now: float) -> None:
         """Request replanning once per fault state (type, level, cause) that
@@ -683,7 +705,7 @@ class ReplanProtocol:
         self._seen = fault
         needs = self._needs_replan()
         asked = self._asked_with
-        estimate = (asked[1].length_m, asked[2]) if asked is not None else None
+        estimate = (asked[2].length_m, asked[3]) if asked is not None else None
         self._event(
             FaultDetected(
                 at=now, fault=fault[0].value, level=int(fault[1]), task=st.task, estimate=estimate
@@ -708,6 +730,7 @@ class ReplanProtocol:
         )
         s = self._open_session(now)
         s.requests[self.uav_id] = self._my_request
+        self._foresee(s, (st.task, *self._my_request.orphan_tasks))
         self._extend_collection(s, now)
         s.request_copies_left = self.config.request_copies - 1
         s.next_retry = now + self.config.retry_s
@@ -719,10 +742,22 @@ class ReplanProtocol:
 
     def _open_session(self, now: float) -> Session:
         if self.session is None:
-            self.session = Session(opened_at=now, deadline=now + self.config.request_window_s)
-            self.session.requests.update(self.pending)
+            self.session = Session(
+                opened_at=now,
+                deadline=now + self.config.request_window_s,
+                pos=self._own().position,
+            )
+            for r in self.pending.values():
+                self._heard_in(self.session, r)
             self.pending.clear()
         return self.session
+
+    def _heard_in(self, s: Session, r: Request) -> None:
+        """Collect `r`. A request whose circle lists us will likely put its
+        task in our roster: we estimate it while the requests are collected."""
+        s.requests[r.rid[0]] = r
+        if self.uav_id in r.circle:
+            self._foresee(s, (r.task, *r.orphan_tasks))
 
     def _enter(self, s: Session, phase: Phase, now: float) -> None:
         """Move the session to `phase` (the table's rule), with that phase's timers."""
@@ -771,7 +806,7 @@ class ReplanProtocol:
             if known is not None and known.rid == r.rid:
                 return  # a copy of one we have
             s = self._open_session(now)
-            s.requests[r.rid[0]] = r
+            self._heard_in(s, r)
             self._extend_collection(s, now)
         elif not r.again and all(q.rid != r.rid for q in s.requests.values()):
             self.pending[r.rid[0]] = r  # a new fault while busy: the next epoch
@@ -871,11 +906,16 @@ class ReplanProtocol:
                 self._orphans.pop(t, None)  # another subsystem allocates it
         s.sid = (mine.centre, reqs[mine.centre].rid[1])
         self._event(SubsystemChosen(at=now, centre=mine.centre, heard=tuple(sorted(reqs))))
+        # The roster's likely tasks, to estimate while the joins come: the
+        # requests' and the orphans first, then what the members fly.
+        held = (self._holds[m][0] for m in mine.members if m in self._holds)
+        asked = (reqs[c].task for c in mine.members if c in reqs)
+        self._foresee(s, (*asked, *s.orphans, self._own().task, *held))
         if mine.centre == self.uav_id:
             # Expect every UAV that the same rule, on our beacon table, puts here.
             s.expected = frozenset(mine.members) - s.elsewhere - self.down
             s.joins.update(s.early_joins)
-            s.joins[self.uav_id] = self.member_state()
+            s.joins[self.uav_id] = self._session_state(s)
             self._enter(s, Phase.GATHER, now)
             self._maybe_roster(s, now)
         else:
@@ -884,7 +924,7 @@ class ReplanProtocol:
 
     def _join_msg(self, s: Session) -> Outgoing:
         assert s.sid is not None
-        return _out(Join(s.sid, self.member_state()))
+        return _out(Join(s.sid, self._session_state(s)))
 
     def _on_join(self, d: Delivery, j: Join, now: float) -> None:
         s = self.session
@@ -940,31 +980,51 @@ class ReplanProtocol:
 
     # -- estimates and inputs -----------------------------------------------------------------
 
+    def _session_state(self, s: Session) -> MemberState:
+        """Our state as this session tells it: at the position it estimates from."""
+        assert s.pos is not None
+        return member_of(self.uav_id, replace(self._own(), position=s.pos))
+
+    def _estimable(self, s: Session, t: int) -> bool:
+        """Whether we estimate task `t`: a UAV that takes no new task (its
+        mission failed) estimates only its own, so no allocation gives it another."""
+        me = self._session_state(s)
+        return me.to_uav(self.scenario.params).can_fly and (self._own().takes_new or t == me.task)
+
+    def _foresee(self, s: Session, tasks: Sequence[int | None]) -> None:
+        for t in tasks:
+            if t in self.tasks and t not in s.paths and t not in s.ahead and self._estimable(s, t):
+                s.ahead.append(t)
+
+    def _path_to(self, s: Session, t: int) -> tuple[PathEstimate, float]:
+        """Our path and cost to task `t` from the session's position, made once."""
+        got = s.paths.get(t)
+        if got is None:
+            asked = self._asked_with
+            if asked is not None and asked[0] == t:
+                got = (asked[2], asked[3])
+            else:
+                me = self._session_state(s).to_uav(self.scenario.params)
+                est = self.estimate(me, self.tasks[t])
+                got = (est, path_cost_raw(est, self.scenario))
+            s.paths[t] = got
+        return got
+
+    def _path_of(self, s: Session, t: int | None) -> PathEstimate | None:
+        """The estimate the allocation judged our new task `t` by, for the vehicle side."""
+        got = None if t is None else s.paths.get(t)
+        return None if got is None else got[0]
+
     def _my_estimates(self, s: Session, tasks: Sequence[int]) -> dict[int, Estimate]:
         """Path length and cost to each task; the paths are kept for the vehicle side."""
-        me = self.member_state().to_uav(self.scenario.params)
-        if not me.can_fly:
-            return {}
-        takes_new = self._own().takes_new
-        out: dict[int, Estimate] = {}
-        for t in tasks:
-            if not takes_new and t != me.task:
-                continue  # unreachable for us: no allocation gives it to us
-            if self._asked_with is not None and self._asked_with[0] == t:
-                _, est, cost = self._asked_with
-            else:
-                est = self.estimate(me, self.tasks[t])
-                cost = path_cost_raw(est, self.scenario)
-            s.paths[t] = est
-            out[t] = to_estimate(est, cost)
-        return out
+        return {t: to_estimate(*self._path_to(s, t)) for t in tasks if self._estimable(s, t)}
 
     def _estimates_msg(self, s: Session) -> Outgoing:
         assert s.roster is not None
         if self.uav_id not in s.estimates:
             s.estimates[self.uav_id] = self._my_estimates(s, s.roster.tasks)
         return _out(
-            Estimates(s.roster.sid, self.uav_id, self.member_state(), s.estimates[self.uav_id])
+            Estimates(s.roster.sid, self.uav_id, self._session_state(s), s.estimates[self.uav_id])
         )
 
     def _on_roster(self, d: Delivery, r: Roster, now: float) -> None:
@@ -1098,7 +1158,7 @@ class ReplanProtocol:
         s, last = self.session, self._last_ack
         if s is not None and s.sid == dec.sid and s.phase in (Phase.JOINED, Phase.ROSTERED):
             before = self.member_state().task
-            self._adopt(dec, task, before, s.paths.get(task) if task is not None else None, now)
+            self._adopt(dec, task, before, self._path_of(s, task), now)
             self._close(now, "decided")
             self.resolved.add(dec.sid)
         elif last is not None and last.sid == dec.sid and digest != last.digest:
@@ -1140,8 +1200,7 @@ class ReplanProtocol:
         changed = new != me.task
         if changed:
             self._committed = (new,)
-        path = s.paths.get(new) if changed and new is not None else None
-        self._actions.append(Action(new, changed, path))
+        self._actions.append(Action(new, changed, self._path_of(s, new) if changed else None))
         return digest_of(final)
 
 

@@ -16,7 +16,7 @@ from enum import Enum
 from typing import Final
 
 from gcs_bridge.replan.messages import Estimate, Inputs, MemberState, Request, Roster, Sid
-from planners.model import PathEstimate
+from planners.model import PathEstimate, Point
 
 
 class Phase(Enum):
@@ -76,7 +76,12 @@ class Session:
     orphans: tuple[int, ...] = ()  # centre: orphan tasks this subsystem allocates
     roster: Roster | None = None
     estimates: dict[int, dict[int, Estimate]] = field(default_factory=dict)
-    paths: dict[int, PathEstimate] = field(default_factory=dict)  # own estimates, by task
+    # Our own estimates, (path, cost) by task, all from `pos`: the evaluation
+    # position when the session opened, which the state we send carries too.
+    pos: Point | None = None
+    paths: dict[int, tuple[PathEstimate, float]] = field(default_factory=dict)
+    # Tasks we expect in our roster, estimated while we wait for it
+    ahead: list[int] = field(default_factory=list)
     inputs: Inputs | None = None
     acks: dict[int, str] = field(default_factory=dict)
     digest: str | None = None

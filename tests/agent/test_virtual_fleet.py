@@ -16,10 +16,21 @@ import pytest
 
 from gcs_bridge.agent.config import BridgeConfig, mesh_section, scenario_radio
 from gcs_bridge.agent.controller import Flight
-from gcs_bridge.events import AllocationAgreed, Assessed, MissionAcked, RequestSent
+from gcs_bridge.events import AllocationAgreed, Assessed, FaultDetected, MissionAcked, RequestSent
 from gcs_bridge.replan.agreement import digest_of
+from planners.estimation import path_estimator
 from planners.geo import geodetic_to_local
-from planners.model import Fault, FaultType, Level, Scenario, distance
+from planners.model import (
+    Fault,
+    FaultType,
+    Level,
+    PathEstimate,
+    Point,
+    Scenario,
+    Task,
+    Uav,
+    distance,
+)
 from planners.scenario import config_path, load_scenario, parse_scenario
 from tests.support.virtual import KEY, VirtualFleet, loss
 
@@ -161,8 +172,52 @@ def test_a_fault_is_judged_again_when_the_battery_tells_its_range() -> None:
     task 900 m away, the same AF level) must make U1 ask for replanning."""
     sc = crash_case()
     sc = replace(sc, faults=(Fault(1, FaultType.AF, Level.MODERATE, 300.0, 6.0),))
-    f = VirtualFleet(sc, config=fast(sc))
+    # The host wakes between the two datagrams: one read each.
+    estimates = OwnEstimates(sc)
+    f = estimates.fleet = VirtualFleet(sc, config=fast(sc), one_read=False, estimator=estimates)
     f.run(until=12.0)
     assert [e.cause for e in f.of(1, Assessed)] == ["system status", "battery"]  # type: ignore[attr-defined]
     assert f.of(1, RequestSent)
     assert flown(f)[2] == 1  # U2 takes the urgent task over
+    # Both judged on one estimate of the path to T1: the second message
+    # changed the range, not where U1 is.
+    assert len([c for c in estimates.calls if c[0] == 1 and not c[2]]) == 1
+
+
+class OwnEstimates:
+    """An estimator that records U1's estimates after the fault at 6 s:
+    (task, virtual time, whether U1 had asked for replanning, from where)."""
+
+    def __init__(self, sc: Scenario) -> None:
+        self.inner = path_estimator(sc, "visibility")
+        self.calls: list[tuple[int, float, bool, Point | None]] = []
+        self.fleet: VirtualFleet | None = None
+
+    def __call__(self, uav: Uav, task: Task) -> PathEstimate:
+        f = self.fleet
+        if uav.id == 1 and f is not None and f.now > 6.0:
+            self.calls.append((task.id, f.now, bool(f.of(1, RequestSent)), uav.position))
+        return self.inner(uav, task)
+
+
+def test_messages_read_together_are_judged_together() -> None:
+    """The same fault with both datagrams in one read: one assessment, on the
+    battery's word, and the request goes at once. The task is 900 m away in
+    a straight line and 300 m are left, so no path estimate is needed to
+    know it is out of reach; the estimate the allocation needs comes after
+    the request, from the position the request names."""
+    sc = crash_case()
+    sc = replace(sc, faults=(Fault(1, FaultType.AF, Level.MODERATE, 300.0, 6.0),))
+    estimates = OwnEstimates(sc)
+    f = estimates.fleet = VirtualFleet(sc, config=fast(sc), estimator=estimates)
+    f.run(until=12.0)
+    assert [e.cause for e in f.of(1, Assessed)] == ["battery"]  # type: ignore[attr-defined]
+    (detected,) = f.of(1, FaultDetected)
+    assert len(f.of(1, RequestSent)) == 1
+    assert detected.estimate is None  # type: ignore[attr-defined]
+    assert estimates.calls and all(asked for _, _, asked, _ in estimates.calls)
+    # Its own task estimated once, from where the state it told is.
+    agreed = f.of(1, AllocationAgreed)[0].inputs  # type: ignore[attr-defined]
+    told = next(m.pos for m in agreed.members if m.id == 1)
+    assert [(t, pos) for t, _, _, pos in estimates.calls if t == 1] == [(1, told)]
+    assert flown(f)[2] == 1

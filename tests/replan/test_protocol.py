@@ -18,8 +18,8 @@ from gcs_bridge.events import (
 from gcs_bridge.mesh.core import Transmission
 from gcs_bridge.replan.agreement import allocate_inputs, digest_of
 from gcs_bridge.replan.protocol import OwnState
-from planners.model import FaultType, Scenario
-from planners.pipeline import replan
+from planners.model import FaultType, PathEstimate, Point, Scenario, Task, Uav
+from planners.pipeline import replan, scenario_estimator
 from planners.scenario import config_path, load_scenario, parse_scenario
 from tests.support.fleet import Fleet, build_fleet
 
@@ -70,6 +70,40 @@ def test_paper_snapshots_equal_the_reference(name: str, allocator: str) -> None:
             if isinstance(e, AllocationAgreed):
                 digests.setdefault(e.sid[0], set()).add(digest_of(e.assignment))
     assert digests and all(len(d) == 1 for d in digests.values())
+
+
+def test_members_estimate_their_roster_while_they_wait_for_it() -> None:
+    """A UAV in a request's circle estimates the request's task while the
+    requests are collected, and the rest of its subsystem's tasks once it
+    has divided; by the time the roster comes, every estimate it sends is
+    made, and all of them from the one position its state tells. The
+    allocation is still the reference's."""
+    sc = load_scenario(config_path("paper_4_2_2.yaml"))
+    inner = scenario_estimator(sc)
+    calls: dict[int, list[tuple[int, float, Point | None]]] = {}
+
+    def estimate(uav: Uav, task: Task) -> PathEstimate:
+        calls.setdefault(uav.id, []).append((task.id, fleet.bus.now, uav.position))
+        return inner(uav, task)
+
+    fleet = build_fleet(sc, fault_at=FAULT_AT, estimator=estimate)
+    fleet.run(until=20.0)
+    assert finals(fleet) == dict(replan(sc).final_task)
+    checked = 0
+    for i, app in fleet.apps.items():
+        agreed = [e for e in app.events if isinstance(e, AllocationAgreed)]
+        formed = [e for e in app.events if isinstance(e, SubsystemFormed)]
+        if not agreed or agreed[0].inputs.sid[0] == i:
+            continue  # not a member, or the centre: it sends no estimates
+        inputs = agreed[0].inputs
+        row = inputs.est[i]
+        made = {t: (at, pos) for t, at, pos in calls.get(i, []) if at >= FAULT_AT}
+        assert set(row) <= set(made), f"U{i} sent estimates it never made"
+        assert all(made[t][0] < formed[0].at for t in row), f"U{i} estimated after its roster"
+        told = next(m.pos for m in inputs.members if m.id == i)
+        assert {made[t][1] for t in row} == {told}, f"U{i} estimated from elsewhere"
+        checked += 1
+    assert checked == 4  # U1, U4, U5, U7
 
 
 def test_table_1_subsystems_equal_the_reference() -> None:

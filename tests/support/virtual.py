@@ -67,6 +67,7 @@ class VirtualFleet:
         mavlink_loss: LossScript | None = None,
         seed: int = 0,
         autopilot: str | dict[int, str] = "px4",
+        one_read: bool = True,
     ) -> None:
         self.scenario = scenario
         self.config = config or BridgeConfig.from_scenario(
@@ -76,6 +77,7 @@ class VirtualFleet:
         self.bus = VirtualBus()
         self.delay = mavlink_delay_s
         self.drop = mavlink_loss
+        self.one_read = one_read
         self.agents: dict[int, Agent] = {}
         self.vehicles: dict[int, VehicleCore] = {}
         self.events: dict[int, list[Event]] = {}
@@ -144,18 +146,22 @@ class VirtualFleet:
         self._arm_vehicle(uid)
 
     def _from_vehicle(self, uid: int, frames: list[bytes]) -> None:
-        for f in frames:
-            if not self._dropped(uid, "down", f):
-                self.bus.at(self.bus.now + self.delay, lambda d=f: self._to_agent(uid, d))
+        # What the vehicle sends at once arrives at once, and the bridge's
+        # host reads it in one go, as it reads a socket holding several
+        # datagrams (`one_read=False`: a read per frame, as when the host
+        # wakes between two datagrams).
+        kept = [f for f in frames if not self._dropped(uid, "down", f)]
+        for batch in [kept] if self.one_read else [[f] for f in kept]:
+            if batch:
+                self.bus.at(self.bus.now + self.delay, lambda b=batch: self._to_agent(uid, b))
 
-    def _to_agent(self, uid: int, data: bytes) -> None:
+    def _to_agent(self, uid: int, frames: list[bytes]) -> None:
         agent = self.agents.get(uid)
         if agent is None or uid not in self.host.apps:
             return  # killed
-        out = []
-        for m in self._codec[uid].decode(data):
-            out.extend(agent.receive_mavlink(m, self.bus.now))
-        self.host.emit(uid, out)
+        codec = self._codec[uid]
+        messages = [m for data in frames for m in codec.decode(data)]
+        self.host.emit(uid, agent.receive_mavlink(messages, self.bus.now))
 
     def _arm_vehicle(self, uid: int) -> None:
         core = self.vehicles[uid]
