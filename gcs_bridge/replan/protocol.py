@@ -189,6 +189,11 @@ class ProtocolConfig:
     # again. At most `orphan_tries` epochs are started for one task.
     handover_s: float = 6.0
     orphan_tries: int = 3
+    # Estimate the tasks a roster will likely list while waiting for it. It
+    # spends idle CPU on latency: a bridge process that hosts many agents has
+    # none while they all replan (fleet_100, 25 agents a process: last ACK
+    # 1.23 s median with it, 1.07 s without), so its host turns it off.
+    estimate_ahead: bool = True
 
     def scaled(self, k: float) -> ProtocolConfig:
         """Every wait (not the beacon period) times `k`: many agents sharing a
@@ -992,6 +997,8 @@ class ReplanProtocol:
         return me.to_uav(self.scenario.params).can_fly and (self._own().takes_new or t == me.task)
 
     def _foresee(self, s: Session, tasks: Sequence[int | None]) -> None:
+        if not self.config.estimate_ahead:
+            return
         for t in tasks:
             if t in self.tasks and t not in s.paths and t not in s.ahead and self._estimable(s, t):
                 s.ahead.append(t)

@@ -10,6 +10,7 @@ import pytest
 from gcs_bridge.events import (
     AllocationAgreed,
     CentreLost,
+    FaultDetected,
     RequestSent,
     SessionClosed,
     SubsystemChosen,
@@ -17,7 +18,7 @@ from gcs_bridge.events import (
 )
 from gcs_bridge.mesh.core import Transmission
 from gcs_bridge.replan.agreement import allocate_inputs, digest_of
-from gcs_bridge.replan.protocol import OwnState
+from gcs_bridge.replan.protocol import OwnState, ProtocolConfig
 from planners.model import FaultType, PathEstimate, Point, Scenario, Task, Uav
 from planners.pipeline import replan, scenario_estimator
 from planners.scenario import config_path, load_scenario, parse_scenario
@@ -72,12 +73,14 @@ def test_paper_snapshots_equal_the_reference(name: str, allocator: str) -> None:
     assert digests and all(len(d) == 1 for d in digests.values())
 
 
-def test_members_estimate_their_roster_while_they_wait_for_it() -> None:
+@pytest.mark.parametrize("ahead", [True, False])
+def test_members_estimate_their_roster_while_they_wait_for_it(ahead: bool) -> None:
     """A UAV in a request's circle estimates the request's task while the
     requests are collected, and the rest of its subsystem's tasks once it
     has divided; by the time the roster comes, every estimate it sends is
-    made, and all of them from the one position its state tells. The
-    allocation is still the reference's."""
+    made, and all of them from the one position its state tells. Without
+    `estimate_ahead` (a host of many agents) it estimates when the roster
+    comes. The allocation is the reference's either way."""
     sc = load_scenario(config_path("paper_4_2_2.yaml"))
     inner = scenario_estimator(sc)
     calls: dict[int, list[tuple[int, float, Point | None]]] = {}
@@ -86,7 +89,8 @@ def test_members_estimate_their_roster_while_they_wait_for_it() -> None:
         calls.setdefault(uav.id, []).append((task.id, fleet.bus.now, uav.position))
         return inner(uav, task)
 
-    fleet = build_fleet(sc, fault_at=FAULT_AT, estimator=estimate)
+    config = ProtocolConfig(estimate_ahead=ahead)
+    fleet = build_fleet(sc, fault_at=FAULT_AT, estimator=estimate, config=config)
     fleet.run(until=20.0)
     assert finals(fleet) == dict(replan(sc).final_task)
     checked = 0
@@ -99,7 +103,10 @@ def test_members_estimate_their_roster_while_they_wait_for_it() -> None:
         row = inputs.est[i]
         made = {t: (at, pos) for t, at, pos in calls.get(i, []) if at >= FAULT_AT}
         assert set(row) <= set(made), f"U{i} sent estimates it never made"
-        assert all(made[t][0] < formed[0].at for t in row), f"U{i} estimated after its roster"
+        # (an AF fault's own task is estimated when the fault is judged)
+        judged = {e.task for e in app.events if isinstance(e, FaultDetected) and e.estimate}
+        before = [made[t][0] < formed[0].at for t in row]
+        assert before == [ahead or t in judged for t in row], f"U{i} estimated at the wrong time"
         told = next(m.pos for m in inputs.members if m.id == i)
         assert {made[t][1] for t in row} == {told}, f"U{i} estimated from elsewhere"
         checked += 1
