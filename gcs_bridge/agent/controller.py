@@ -295,7 +295,10 @@ class VehicleController:
         if nxt is None:
             raise FlightError(f"U{self.uav_id}: {inp.value!r} in {self.phase.value}")
         if nxt is Flight.FAILED:
-            self._lost_task = self.task  # never flown: another must take it
+            # Never flown: another must take it. An allocation waiting for
+            # the start has already given our task away, and the task it
+            # gives us is the one lost (none, for an exit).
+            self._lost_task = self._waiting[-1].task if self._waiting else self.task
         self.phase = nxt
         self._dirty = True
 

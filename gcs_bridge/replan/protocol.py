@@ -1004,7 +1004,8 @@ class ReplanProtocol:
                 s.ahead.append(t)
 
     def _path_to(self, s: Session, t: int) -> tuple[PathEstimate, float]:
-        """Our path and cost to task `t` from the session's position, made once."""
+        """Our path and cost to task `t`, made once: from the session's position,
+        or the estimate our own fault was judged by."""
         got = s.paths.get(t)
         if got is None:
             asked = self._asked_with

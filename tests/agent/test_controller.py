@@ -276,6 +276,28 @@ def test_an_unacknowledged_start_fails_the_flight_on_the_ground() -> None:
     assert f.of(1, CommandFailed)
 
 
+@pytest.mark.parametrize("task", [None, 3])
+def test_a_start_that_fails_while_an_allocation_waits_loses_the_allocations_task(
+    task: int | None,
+) -> None:
+    """A fault's allocation comes while the vehicle still starts (a lossy link
+    slowed the start) and waits for it; the start then fails. The task the
+    UAV held was given away by that allocation: it is not lost (the slow
+    CI run asked for it again 30 s later, though another UAV flew it). What
+    is lost is what the allocation gave it: nothing for an exit, else its
+    new task."""
+    f, gate, _ = reach(F.UPLOAD)
+    gate.rule = lambda d, frame: (
+        d == "down" and message_id(frame) == COMMAND_ACK and phase(f) is F.START
+    )
+    f.run_until(lambda: phase(f) is F.START, limit_s=120)
+    f.act(1, Action(task, True))
+    assert phase(f) is F.START  # it waits
+    f.run_until(lambda: phase(f) is not F.START, limit_s=120)
+    own = f.agents[1].controller.own
+    assert phase(f) is F.FAILED and own is not None and own.lost_task == task
+
+
 def test_a_start_acknowledged_without_arming_fails_the_flight_on_the_ground() -> None:
     """An autopilot that accepts the arm command and stays disarmed: its heartbeat
     decides, so the flight fails on the ground after the confirmation window."""

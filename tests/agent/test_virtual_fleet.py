@@ -205,7 +205,7 @@ def test_messages_read_together_are_judged_together() -> None:
     battery's word, and the request goes at once. The task is 900 m away in
     a straight line and 300 m are left, so no path estimate is needed to
     know it is out of reach; the estimate the allocation needs comes after
-    the request, from the position the request names."""
+    the request, from the position its state tells."""
     sc = crash_case()
     sc = replace(sc, faults=(Fault(1, FaultType.AF, Level.MODERATE, 300.0, 6.0),))
     estimates = OwnEstimates(sc)

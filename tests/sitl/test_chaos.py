@@ -121,8 +121,9 @@ def test_a_fixed_set_of_seeds_keeps_every_invariant(tmp_path: Path) -> None:
     assert len(result["runs"]) == 3
     for r in result["runs"]:
         assert r["violations"] == [], (r["seed"], r["violations"], proc.stderr[-2000:])
-        # the check really read the vehicles' tlogs
-        accepted, _ = chaos.accepted_missions(tmp_path / str(r["seed"]) / "tlogs"
-                                              / "vehicle_1.tlog", 1)
-        assert accepted
+        # The check really read the vehicles' tlogs. Any one vehicle may
+        # have none: a bridge frozen before its lossy initial upload went
+        # through leaves its vehicle without a mission (seed 587872318).
+        tlogs = tmp_path / str(r["seed"]) / "tlogs"
+        assert any(chaos.accepted_missions(tlogs / f"vehicle_{u}.tlog", u)[0] for u in range(1, 8))
     assert proc.returncode == 0
