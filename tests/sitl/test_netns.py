@@ -127,10 +127,18 @@ def test_namespaces_removed_when_the_run_fails(
     assert ours() == []
 
 
-def fly(out: Path, **kw: Any) -> dict[str, Any]:
-    sc = load_scenario(config_path("paper_4_2_2.yaml"))
-    report = closed_loop(config_path("paper_4_2_2.yaml"), sc.sitl, out=out, progress=False,
-                         netns=True, **kw)
+def fly(out: Path, *, time_scale: float | None = None, **kw: Any) -> dict[str, Any]:
+    path = config_path("paper_4_2_2.yaml")
+    if time_scale is not None:
+        import yaml
+
+        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
+        raw["sitl"]["protocol_time_scale"] = time_scale
+        path = out / "scaled.yaml"
+        out.mkdir(parents=True, exist_ok=True)
+        path.write_text(yaml.safe_dump(raw), encoding="utf-8")
+    sc = load_scenario(path)
+    report = closed_loop(path, sc.sitl, out=out, progress=False, netns=True, **kw)
     assert not mp.active_children(), "a process was left running"
     assert ours() == [], "a namespace was left behind"
     return report
@@ -166,8 +174,13 @@ def test_4_2_2_across_hosts_with_20_percent_kernel_loss(tmp_path: Path) -> None:
     come seconds late and a requester may divide without a neighbour (seen in
     1 of 5 runs; docs/deploying.md). What must hold whatever the loss: the run
     completes, every agent equals `plan` on the inputs it used, every UAV that
-    keeps or gets a task reaches it, and the hosts stay linked."""
-    report = fly(tmp_path, netns_loss=0.2)
+    keeps or gets a task reaches it, and the hosts stay linked.
+
+    The protocol's waits are scaled as deploying.md says a slower link needs:
+    a request held for one retransmission (200 ms at least) missed the 60 ms
+    window, and its agents divided on fewer requests than the others (CI,
+    2026-12-22: U6 led a subsystem that `plan` put in U3's)."""
+    report = fly(tmp_path, netns_loss=0.2, time_scale=5.0)
     check_across_hosts(report, spanning=False)
     assert report["netns"]["loss"] == 0.2 and report["netns"]["dropped_packets"] > 0
 
