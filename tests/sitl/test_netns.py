@@ -14,10 +14,12 @@ import signal
 import socket
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 
 from gcs_bridge.sitl import netns as ns
 from gcs_bridge.sitl.runner import closed_loop
@@ -127,16 +129,16 @@ def test_namespaces_removed_when_the_run_fails(
     assert ours() == []
 
 
-def fly(out: Path, *, time_scale: float | None = None, **kw: Any) -> dict[str, Any]:
-    path = config_path("paper_4_2_2.yaml")
-    if time_scale is not None:
-        import yaml
+def variant(path: Path, edit: Callable[[dict[str, Any]], None]) -> Path:
+    """The paper's 4.2.2 case, changed by `edit`, written to `path`."""
+    raw = yaml.safe_load(config_path("paper_4_2_2.yaml").read_text(encoding="utf-8"))
+    edit(raw)
+    path.write_text(yaml.safe_dump(raw), encoding="utf-8")
+    return path
 
-        raw = yaml.safe_load(path.read_text(encoding="utf-8"))
-        raw["sitl"]["protocol_time_scale"] = time_scale
-        path = out / "scaled.yaml"
-        out.mkdir(parents=True, exist_ok=True)
-        path.write_text(yaml.safe_dump(raw), encoding="utf-8")
+
+def fly(out: Path, scenario: Path | None = None, **kw: Any) -> dict[str, Any]:
+    path = scenario or config_path("paper_4_2_2.yaml")
     sc = load_scenario(path)
     report = closed_loop(path, sc.sitl, out=out, progress=False, netns=True, **kw)
     assert not mp.active_children(), "a process was left running"
@@ -180,7 +182,10 @@ def test_4_2_2_across_hosts_with_20_percent_kernel_loss(tmp_path: Path) -> None:
     a request held for one retransmission (200 ms at least) missed the 60 ms
     window, and its agents divided on fewer requests than the others (CI,
     2026-12-22: U6 led a subsystem that `plan` put in U3's)."""
-    report = fly(tmp_path, netns_loss=0.2, time_scale=5.0)
+    def scaled(raw: dict[str, Any]) -> None:
+        raw["sitl"]["protocol_time_scale"] = 5.0
+
+    report = fly(tmp_path, variant(tmp_path / "scaled.yaml", scaled), netns_loss=0.2)
     check_across_hosts(report, spanning=False)
     assert report["netns"]["loss"] == 0.2 and report["netns"]["dropped_packets"] > 0
 
@@ -191,18 +196,14 @@ def test_vehicles_started_before_the_bridges(tmp_path: Path) -> None:
     other way round). The faults come 60 s later than in the paper's case,
     so that every bridge flies its vehicle by then whatever its start-up
     time; then the same invariants hold."""
-    import yaml
 
-    raw = yaml.safe_load(config_path("paper_4_2_2.yaml").read_text(encoding="utf-8"))
-    for fault in raw["faults"]:
-        fault["at_s"] += 60
-    raw.pop("path_estimates_m", None)
-    path = tmp_path / "late_faults.yaml"
-    path.write_text(yaml.safe_dump(raw), encoding="utf-8")
-    sc = load_scenario(path)
-    report = closed_loop(path, sc.sitl, out=tmp_path / "out", progress=False, netns=True,
-                         vehicles_first=True)
-    assert not mp.active_children() and ours() == []
+    def late(raw: dict[str, Any]) -> None:
+        for fault in raw["faults"]:
+            fault["at_s"] += 60
+        raw.pop("path_estimates_m", None)
+
+    path = variant(tmp_path / "late_faults.yaml", late)
+    report = fly(tmp_path / "out", path, vehicles_first=True)
     check_across_hosts(report)
 
 
