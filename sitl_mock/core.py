@@ -260,6 +260,9 @@ class VehicleConfig:
     autopilot: Autopilot = "px4"  # "ardupilot": an ArduPilot Copter (sitl_mock.ardupilot)
     copter: CopterParams = field(default_factory=CopterParams)  # used when "ardupilot"
     px4: Px4Params = field(default_factory=Px4Params)  # used when "px4"
+    # Where in each interval its streams fall, in simulated seconds: a real
+    # vehicle's boot time sets it. 0 puts every mock vehicle's on one grid.
+    stream_phase_s: float = 0.0
 
     def __post_init__(self) -> None:
         if not 1 <= self.uav_id <= 255:
@@ -441,7 +444,8 @@ class VehicleCore:
                 if m is not None:
                     out.append(m)
                 iv = self.intervals[msg_id]
-                self._due[msg_id] = (math.floor(now / iv + 1e-9) + 1) * iv
+                ph = self.config.stream_phase_s
+                self._due[msg_id] = (math.floor((now - ph) / iv + 1e-9) + 1) * iv + ph
         return self._encode(out, now)
 
     def next_timer(self) -> float:

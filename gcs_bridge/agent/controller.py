@@ -328,7 +328,8 @@ class VehicleController:
         # One rule for an unknown range: the documented healthy range.
         rng = a.range_m if math.isfinite(a.range_m) else self.scenario.params.healthy_range_m
         self.own = replace(
-            self.own, fault_type=a.fault_type, level=a.level, range_m=rng, cause=a.cause.value
+            self.own, fault_type=a.fault_type, level=a.level, range_m=rng, cause=a.cause.value,
+            telemetry_period_s=t.heartbeat_period_s or 0.0,
         )
         self._dirty = True
         if self.phase is Flight.WAIT_LINK:

@@ -15,6 +15,8 @@ MISSION_ITEM_REACHED, HOME_POSITION.
 from __future__ import annotations
 
 import logging
+import statistics
+from collections import deque
 from dataclasses import dataclass, replace
 
 from gcs_bridge.mavlink.codec import MavMessage, mavlink2
@@ -37,6 +39,10 @@ class Telemetry:
     system_id: int
     received_at: float | None = None  # adapter time of the last telemetry message
     heartbeat_at: float | None = None  # adapter time of the last HEARTBEAT
+    # The vehicle's heartbeat period on the adapter's clock: the median of the
+    # last intervals (a lost heartbeat or a late one does not move it). None
+    # until two heartbeats came.
+    heartbeat_period_s: float | None = None
     vehicle_time_s: float | None = None  # time_boot_ms / 1000 of the newest message
     autopilot: int | None = None  # MAV_AUTOPILOT
     vehicle_type: int | None = None  # MAV_TYPE
@@ -74,6 +80,8 @@ class Telemetry:
         return self.health_present & self.health_enabled & ~self.health_ok
 
 
+HEARTBEAT_INTERVALS = 5  # how many heartbeat intervals the period is the median of
+
 _TELEMETRY = frozenset(
     {
         "HEARTBEAT",
@@ -95,6 +103,7 @@ class TelemetryModel:
         self.system_id = system_id
         self.origin = origin
         self._t = Telemetry(system_id)
+        self._intervals: deque[float] = deque(maxlen=HEARTBEAT_INTERVALS)
 
     @property
     def snapshot(self) -> Telemetry:
@@ -111,6 +120,9 @@ class TelemetryModel:
         if kind == "HEARTBEAT":
             if m.get_srcComponent() != 1 and t.autopilot is not None:
                 return  # a camera or gimbal on the same system: not the autopilot
+            if t.heartbeat_at is not None and now > t.heartbeat_at:
+                self._intervals.append(now - t.heartbeat_at)
+                changes["heartbeat_period_s"] = statistics.median(self._intervals)
             changes.update(
                 heartbeat_at=now,
                 autopilot=m.autopilot,

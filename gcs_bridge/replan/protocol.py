@@ -16,8 +16,11 @@ How agreement is reached (no central computer, no global view):
    beacons it hears (`gcs_bridge.replan.neighbours`) or the scenario's links.
 2. REQUEST (relayed once): a UAV that cannot do its task sends its level, its
    circle (ids), position and task. Every agent that hears a request collects
-   requests until none came for `request_window_s` (at most
-   `collect_max_s`), then runs the same `planners.division.divide` on what
+   requests until none came for `request_window_s`, and for at least a
+   heartbeat period plus that window after the first (faults that strike
+   together show that far apart in telemetry), at most `collect_max_s`
+   (or that span, when longer);
+   then it runs the same `planners.division.divide` on what
    it heard and so decides locally which centre survives and which one it
    joins. A centre sends its request again every `retry_s` while it is
    collecting (`request_copies` in all) and while UAVs it expects have not
@@ -147,6 +150,12 @@ class OwnState:
     # False once a mission failed or the flight is over: this UAV estimates
     # only the task it flies, so no allocation gives it another.
     takes_new: bool = True
+    # How long after it strikes a fault may first show in this vehicle's
+    # telemetry: one heartbeat period (HEARTBEAT carries MAV_STATE, the only
+    # sign of a motor failure, and neither PX4 nor ArduPilot sends it on a
+    # change), on the agent's clock. 0: the state changes the moment the
+    # fault strikes (a scripted state).
+    telemetry_period_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -171,7 +180,10 @@ class ProtocolConfig:
     # radio delay (10 ms each in the emulation) plus the spread of their
     # detection (up to 13 ms measured: each bridge reacts to its vehicle's
     # next telemetry message); 60 ms is twice that. It was 150 ms, which was
-    # half of the 4.2.2 loop's fault-to-ACK time.
+    # half of the 4.2.2 loop's fault-to-ACK time. A fault that struck with
+    # the first request's may show a heartbeat period later in its own
+    # vehicle's telemetry (`OwnState.telemetry_period_s`), so collecting also
+    # lasts that period plus this window from the first request on.
     request_window_s: float = 0.06
     collect_max_s: float = 1.0
     join_window_s: float = 1.0  # centre: wait at most this for expected joins
@@ -636,7 +648,8 @@ class ReplanProtocol:
 
     def _epoch_s(self) -> float:
         cfg = self.config
-        return cfg.collect_max_s + cfg.join_window_s + cfg.estimate_window_s + cfg.ack_window_s
+        collect = max(cfg.collect_max_s, self._first_window())
+        return collect + cfg.join_window_s + cfg.estimate_window_s + cfg.ack_window_s
 
     def _due_orphans(self, now: float) -> tuple[tuple[int, int], ...]:
         return tuple(sorted((t, h) for t, (h, at) in self._orphans.items() if at <= now))
@@ -749,7 +762,7 @@ class ReplanProtocol:
         if self.session is None:
             self.session = Session(
                 opened_at=now,
-                deadline=now + self.config.request_window_s,
+                deadline=now + self._first_window(),
                 pos=self._own().position,
             )
             for r in self.pending.values():
@@ -816,12 +829,21 @@ class ReplanProtocol:
         elif not r.again and all(q.rid != r.rid for q in s.requests.values()):
             self.pending[r.rid[0]] = r  # a new fault while busy: the next epoch
 
+    def _first_window(self) -> float:
+        """How long the first request keeps the collection open. Faults that
+        strike together show in their vehicles' telemetry up to a heartbeat
+        period apart (the vehicles' phases differ), and every agent that
+        divides must have heard all of their requests: the CI run that
+        split fleet_100 differently from `plan` had one request come more than
+        a window after another one of the same instant. Every UAV's period
+        is taken to be like our own vehicle's."""
+        return self._own().telemetry_period_s + self.config.request_window_s
+
     def _extend_collection(self, s: Session, now: float) -> None:
         """A new request (heard or our own) keeps the collection open a little."""
         cfg = self.config
-        s.deadline = min(
-            max(s.deadline, now + cfg.request_window_s), s.opened_at + cfg.collect_max_s
-        )
+        cap = s.opened_at + max(cfg.collect_max_s, self._first_window())
+        s.deadline = min(max(s.deadline, now + cfg.request_window_s), cap)
 
     def _retry(self, s: Session, now: float) -> None:
         s.next_retry = now + self.config.retry_s

@@ -16,8 +16,16 @@ import pytest
 
 from gcs_bridge.agent.config import BridgeConfig, mesh_section, scenario_radio
 from gcs_bridge.agent.controller import Flight
-from gcs_bridge.events import AllocationAgreed, Assessed, FaultDetected, MissionAcked, RequestSent
+from gcs_bridge.events import (
+    AllocationAgreed,
+    Assessed,
+    FaultDetected,
+    MissionAcked,
+    RequestSent,
+    SubsystemChosen,
+)
 from gcs_bridge.replan.agreement import digest_of
+from planners.division import Topology, divide
 from planners.estimation import path_estimator
 from planners.geo import geodetic_to_local
 from planners.model import (
@@ -85,6 +93,48 @@ def test_paper_4_2_2_flies_table_11_on_virtual_time() -> None:
     assert len(digests) == 3 and all(len(d) == 1 for d in digests.values())
 
 
+def test_faults_that_strike_together_make_one_epoch_whatever_the_vehicles_phases() -> None:
+    """U1 (AF minor, its task out of range) and U3 (NF) fail at one instant
+    and both circles hold U2 alone, which the division gives to the higher
+    level, U3. But each vehicle tells its fault at its own next heartbeat
+    (phases 0.1 and 0.95 s of a 1 Hz stream, as vehicles booted at different
+    times): U2 must wait for U3's request, not divide on U1's alone."""
+    sc = parse_scenario(
+        {
+            "name": "phases",
+            "comm_radius_m": 500,
+            "uavs": [
+                {"id": 1, "position_m": [-400, 0], "task": 1},
+                {"id": 2, "position_m": [0, 0], "task": 2},
+                {"id": 3, "position_m": [400, 0], "task": 3},
+            ],
+            "tasks": [
+                {"id": t, "position_m": [x, 900], "priority": "general"}
+                for t, x in ((1, -400), (2, 0), (3, 400))
+            ],
+            "faults": [
+                {"uav": 1, "type": "AF", "level": "minor", "range_m": 100, "at_s": 6},
+                {"uav": 3, "type": "NF", "at_s": 6},
+            ],
+        }
+    )
+    f = VirtualFleet(sc, config=fast(sc), stream_phases={1: 0.1, 2: 0.5, 3: 0.95})
+
+    def sent() -> list[float]:
+        return sorted(e.at for uid in (1, 3) for e in f.of(uid, RequestSent))
+
+    f.run_until(lambda: len(sent()) == 2 and bool(f.of(2, SubsystemChosen)), limit_s=30)
+    assert sent()[1] - sent()[0] > 0.8  # the spread is real
+    (subs,) = divide(
+        Topology({1: frozenset({2}), 3: frozenset({2}), 2: frozenset({1, 3})},
+                 {u.id: u.position for u in sc.uavs}),
+        [1, 3], {1: 1, 3: 3},
+    )[1:]
+    assert subs.centre == 3 and 2 in subs.members  # what the paper's rule gives
+    chosen = f.of(2, SubsystemChosen)[0]
+    assert chosen.heard == (1, 3) and chosen.centre == 3  # type: ignore[attr-defined]
+
+
 @pytest.mark.parametrize("seed", [1, 2])
 def test_table_11_through_twenty_percent_mavlink_loss(seed: int) -> None:
     """Every upload arrives whole through 20 % loss each way. On virtual time
@@ -129,7 +179,7 @@ def fast(sc: Scenario) -> BridgeConfig:
     return replace(config, estimator="visibility")
 
 
-def test_fault_to_uploaded_mission_in_well_under_a_second() -> None:
+def test_fault_to_uploaded_mission_within_a_heartbeat_and_a_second() -> None:
     sc = crash_case()
     t0 = time.perf_counter()
     f = VirtualFleet(sc, config=fast(sc))
@@ -142,7 +192,9 @@ def test_fault_to_uploaded_mission_in_well_under_a_second() -> None:
     assert distance(stored_path(f, 2)[-1], (0.0, 900.0)) < 1.0
     # within a heartbeat of the crash plus the protocol's windows (virtual time)
     assert request.at - 6.0 <= 1.1
-    assert new.at - request.at < 1.0  # type: ignore[attr-defined]
+    # Then the requests of faults that struck with it are collected for one
+    # heartbeat period (1 s: the mock's vehicle time is the virtual clock).
+    assert 1.0 < new.at - request.at < 2.0  # type: ignore[attr-defined]
     print(f"fault to new mission acknowledged: {new.at - 6.0:.3f} s virtual, {wall:.3f} s wall")
     assert f.agents[3].controller.phase is Flight.FLY  # out of range: untouched
 

@@ -137,6 +137,18 @@ def test_telemetry_model_folds_messages() -> None:
     assert t.received_at == 1.3
 
 
+def test_heartbeat_period_is_the_median_interval() -> None:
+    """A 1 Hz heartbeat with one lost (2 s gap) and one late (1.3 s): the
+    period stays 1 s, so a lossy link does not stretch what it is taken for."""
+    model = TelemetryModel(1)
+    beat = _from(msg("HEARTBEAT", type=2, autopilot=12, system_status=4))
+    model.receive(beat, 0.0)
+    assert model.snapshot.heartbeat_period_s is None  # one heartbeat: no period yet
+    for now in (1.0, 3.0, 4.3, 5.0, 6.0):
+        model.receive(beat, now)
+    assert model.snapshot.heartbeat_period_s == pytest.approx(1.0)
+
+
 def test_watchdog() -> None:
     w = HeartbeatWatchdog(WatchdogConfig(0.5, 4), start=0.0)
     assert w.get_timer() == 2.0 and not w.handle_timer(1.99)

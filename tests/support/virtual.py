@@ -17,7 +17,8 @@ a run is deterministic and takes the CPU time of its work only (no sleeps).
 from __future__ import annotations
 
 import random
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
+from dataclasses import replace
 
 import numpy as np
 
@@ -68,6 +69,7 @@ class VirtualFleet:
         seed: int = 0,
         autopilot: str | dict[int, str] = "px4",
         one_read: bool = True,
+        stream_phases: Mapping[int, float] | None = None,
     ) -> None:
         self.scenario = scenario
         self.config = config or BridgeConfig.from_scenario(
@@ -83,7 +85,9 @@ class VirtualFleet:
         self.events: dict[int, list[Event]] = {}
         self._codec: dict[int, Codec] = {}
         self._armed: dict[int, float] = {}
+        phases = stream_phases or {}
         for vc in scenario_vehicles(scenario, autopilot=autopilot):
+            vc = replace(vc, stream_phase_s=phases.get(vc.uav_id, 0.0))
             self.vehicles[vc.uav_id] = VehicleCore(vc)
         for u in scenario.uavs:
             agent = Agent(u.id, scenario, self.config, estimate, 0.0)
