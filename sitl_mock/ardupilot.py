@@ -304,6 +304,10 @@ class CopterCore(VehicleCore):
         self._boot = now
         self._reported: tuple[int, int, int, int] | None = None  # last MISSION_CURRENT
         self._command_msg: Any = None
+        # Stored item -> the waypoint the model flies: the whole model mission is
+        # rebuilt on every item written (an upload edits the live mission), and
+        # converting each item again made a 100-item upload cost the mock 78 ms.
+        self._waypoints: dict[MissionItem, vm.Waypoint] = {}
         super().__init__(config, now)
 
     # -- hooks of VehicleCore ----------------------------------------------------------
@@ -799,6 +803,14 @@ class CopterCore(VehicleCore):
 
     def _waypoint_of(self, item: MissionItem) -> vm.Waypoint:
         """A stored item (its `ap_readback` form) as the model flies it."""
+        wp = self._waypoints.get(item)
+        if wp is None:
+            if len(self._waypoints) > 2 * self.ap_mission.count + 64:
+                self._waypoints.clear()  # items of missions long replaced
+            wp = self._waypoints[item] = self._convert(item)
+        return wp
+
+    def _convert(self, item: MissionItem) -> vm.Waypoint:
         cmd = EXECUTED.get(item.command, vm.Command.SKIP)
         if cmd is vm.Command.DO_JUMP:
             target, times = int(item.param1), int(item.param2)
