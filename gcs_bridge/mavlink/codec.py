@@ -153,70 +153,21 @@ def decode_datagram(
         return good, dropped
     good, dropped = [], 0
     # The dialect module of this codec (mavutil picks its own): its MAVError.
-    dialect = sys.modules[type(mav).__module__]
-    bad_frame = dialect.MAVError
-    plain = _plain_types(dialect) if mav.signing.secret_key is None else None
+    bad_frame = sys.modules[type(mav).__module__].MAVError
     mav.total_bytes_received += len(data)
     for frame in frames:
         if frame[2] & ~_SIGNED:  # an incompat flag this codec does not know
             dropped += 1
             continue
-        m = _decode_plain(dialect, plain, frame) if plain is not None and not frame[2] else None
-        if m is None:
-            try:
-                m = mav.decode(bytearray(frame))
-            except bad_frame:  # bad checksum or length, refused signature
-                mav.total_receive_errors += 1
-                dropped += 1
-                continue
+        try:
+            m = mav.decode(bytearray(frame))
+        except bad_frame:  # bad checksum or length, refused signature
+            mav.total_receive_errors += 1
+            dropped += 1
+            continue
         mav.total_packets_received += 1
         good.append(m)
     return good, dropped
-
-
-# (class, field order, CRC extra, payload unpacker) by message id
-_Plain = dict[int, tuple[Any, tuple[int, ...], int, Any]]
-
-
-@functools.cache
-def _plain_types(dialect: Any) -> _Plain:
-    """The messages of `dialect` without arrays or strings: those whose decoding
-    `_decode_plain` does (most telemetry and every mission message)."""
-    out: _Plain = {}
-    for msg_id, cls in dialect.mavlink_map.items():
-        fmt = cls.unpacker.format
-        if sum(cls.lengths) == len(cls.lengths) and "s" not in fmt and "c" not in fmt:
-            out[msg_id] = (cls, tuple(cls.orders), cls.crc_extra, cls.unpacker)
-    return out
-
-
-def _decode_plain(dialect: Any, plain: _Plain, frame: bytes) -> MavMessage | None:
-    """What `MAVLink.decode` makes of an unsigned frame of a plain message, in
-    about a third of its time (it was most of what a bridge and a mission
-    transfer spend per message), or None: a frame of another kind, or one
-    pymavlink must refuse (bad length or checksum), goes to pymavlink."""
-    msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
-    entry = plain.get(msg_id)
-    size = frame[1]
-    if entry is None or len(frame) != size + _FRAME_OVERHEAD:
-        return None
-    cls, orders, crc_extra, unpacker = entry
-    crc = frame[-2] | frame[-1] << 8
-    if dialect.x25crc(frame[1:-2] + bytes((crc_extra,))).crc != crc:
-        return None
-    full = unpacker.size
-    # MAVLink 2 drops trailing zero bytes of the payload, and a newer sender's
-    # extension fields come after the ones we know.
-    payload = frame[10:-2] + bytes(full - size) if size < full else frame[10 : 10 + full]
-    fields = unpacker.unpack(payload)
-    m = cls(*[fields[i] for i in orders])
-    buf = bytearray(frame)
-    m._signed = False
-    m._msgbuf = buf
-    m._payload = buf[6:-2]
-    m._crc = crc
-    m._header = dialect.MAVLink_header(msg_id, 0, frame[3], size, frame[4], frame[5], frame[6])
-    return m
 
 
 def accepted(messages: list[MavMessage]) -> list[MavMessage]:

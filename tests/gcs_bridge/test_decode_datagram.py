@@ -13,7 +13,6 @@ from hypothesis import strategies as st
 from pymavlink.generator.mavcrc import x25crc
 
 from gcs_bridge.mavlink.codec import (
-    _plain_types,
     accepted,
     decode_datagram,
     mavlink2,
@@ -147,41 +146,3 @@ def test_any_datagram_decodes_as_pymavlink_does(
     blob = bytes(data[: len(data) - cut])
     key = KEY if signed else None
     assert fast(blob, key) == reference(blob, key)
-
-
-PLAIN = sorted(_plain_types(mavlink2))
-
-
-def test_most_messages_decode_the_plain_way() -> None:
-    """Telemetry and mission messages have no arrays or strings; the two
-    messages of this module's frames are among them, BATTERY_STATUS is not."""
-    assert {0, 33, 44, 47, 51, 73} <= set(PLAIN)  # HEARTBEAT ... MISSION_ITEM_INT
-    assert mavlink2.MAVLINK_MSG_ID_BATTERY_STATUS not in PLAIN
-    assert len(PLAIN) > 100
-
-
-@settings(max_examples=400, deadline=None)
-@given(st.sampled_from(PLAIN), st.data())
-def test_a_plain_message_decodes_as_pymavlink_decodes_it(msg_id: int, data: st.DataObject) -> None:
-    """Any field values (any payload bytes, so NaNs and extremes too), packed
-    by pymavlink: the same message, header, checksum and buffers as
-    pymavlink's own `decode`, also when a newer sender adds bytes after the
-    fields we know."""
-    cls = mavlink2.mavlink_map[msg_id]
-    payload = data.draw(st.binary(min_size=cls.unpacker.size, max_size=cls.unpacker.size))
-    fields = cls.unpacker.unpack(payload)
-    veh = codec()
-    veh.srcSystem, veh.srcComponent, veh.seq = 1, data.draw(st.integers(0, 255)), 7
-    frame = bytes(cls(*[fields[i] for i in cls.orders]).pack(veh))
-    if data.draw(st.booleans()):  # two extension bytes we do not know, CRC redone
-        body = bytearray(frame[:-2]) + b"\x01\x02"
-        body[1] += 2
-        crc = x25crc(bytes(body[1:]) + bytes((cls.crc_extra,))).crc
-        frame = bytes(body) + crc.to_bytes(2, "little")
-    (ours,), dropped = decode_datagram(codec(), frame)
-    theirs = codec().decode(bytearray(frame))
-    assert dropped == 0
-    assert repr(ours.to_dict()) == repr(theirs.to_dict())
-    assert ours._header.__dict__ == theirs._header.__dict__
-    assert (ours._crc, ours._msgbuf, ours._payload, ours._signed) == (
-        theirs._crc, theirs._msgbuf, theirs._payload, theirs._signed)
