@@ -24,7 +24,9 @@ Streams (intervals in simulated seconds, changeable by SET_MESSAGE_INTERVAL):
 HEARTBEAT, SYS_STATUS, BATTERY_STATUS, EXTENDED_SYS_STATE and MISSION_CURRENT
 at 1 Hz, GLOBAL_POSITION_INT and LOCAL_POSITION_NED at 5 Hz, HOME_POSITION
 every 5 s; ATTITUDE and GPS_RAW_INT are off unless requested. All streams are
-phase-aligned so one wake-up serves them all. MISSION_ITEM_REACHED is sent on
+phase-aligned so one wake-up serves them all; `VehicleConfig.stream_phase_s`
+shifts them (a real vehicle's phase comes from its boot time: faults of one
+instant then show up to a heartbeat apart). MISSION_ITEM_REACHED is sent on
 each arrival, MISSION_CURRENT also whenever the current item changes.
 
 Missions: `sitl_mock.mission` accepts and stores what PX4 does (frames,

@@ -151,10 +151,10 @@ class OwnState:
     # only the task it flies, so no allocation gives it another.
     takes_new: bool = True
     # How long after it strikes a fault may first show in this vehicle's
-    # telemetry: one heartbeat period (HEARTBEAT carries MAV_STATE, the only
-    # sign of a motor failure, and neither PX4 nor ArduPilot sends it on a
-    # change), on the agent's clock. 0: the state changes the moment the
-    # fault strikes (a scripted state).
+    # telemetry: one heartbeat period (HEARTBEAT's MAV_STATE is what tells a
+    # motor failure in `gcs_bridge.mavlink.faults`, and PX4 sends it at 1 Hz
+    # whatever SET_MESSAGE_INTERVAL asks), on the agent's clock. 0: the state
+    # changes the moment the fault strikes (a scripted state).
     telemetry_period_s: float = 0.0
 
 
@@ -833,10 +833,8 @@ class ReplanProtocol:
         """How long the first request keeps the collection open. Faults that
         strike together show in their vehicles' telemetry up to a heartbeat
         period apart (the vehicles' phases differ), and every agent that
-        divides must have heard all of their requests: the CI run that
-        split fleet_100 differently from `plan` had one request come more than
-        a window after another one of the same instant. Every UAV's period
-        is taken to be like our own vehicle's."""
+        divides must have heard all of their requests. Every UAV's period is
+        taken to be like our own vehicle's."""
         return self._own().telemetry_period_s + self.config.request_window_s
 
     def _extend_collection(self, s: Session, now: float) -> None:

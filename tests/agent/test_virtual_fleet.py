@@ -125,12 +125,10 @@ def test_faults_that_strike_together_make_one_epoch_whatever_the_vehicles_phases
 
     f.run_until(lambda: len(sent()) == 2 and bool(f.of(2, SubsystemChosen)), limit_s=30)
     assert sent()[1] - sent()[0] > 0.8  # the spread is real
-    (subs,) = divide(
-        Topology({1: frozenset({2}), 3: frozenset({2}), 2: frozenset({1, 3})},
-                 {u.id: u.position for u in sc.uavs}),
-        [1, 3], {1: 1, 3: 3},
-    )[1:]
-    assert subs.centre == 3 and 2 in subs.members  # what the paper's rule gives
+    circles = {1: frozenset({2}), 3: frozenset({2}), 2: frozenset({1, 3})}
+    topology = Topology(circles, {u.id: u.position for u in sc.uavs})
+    subs = {sub.centre: sub for sub in divide(topology, [1, 3], {1: 1, 3: 3})}
+    assert 2 in subs[3].members  # what the paper's rule gives
     chosen = f.of(2, SubsystemChosen)[0]
     assert chosen.heard == (1, 3) and chosen.centre == 3  # type: ignore[attr-defined]
 
