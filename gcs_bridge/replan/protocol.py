@@ -328,7 +328,10 @@ class ReplanProtocol:
         first = self.own is None
         self.own = own
         done = self._committed
-        if done is not None and (done[0] in (own.task, own.lost_task) or not own.takes_new):
+        # Settled when the vehicle side shows the task, or says it could not
+        # take it (an exit, None, is never "lost": no lost task is no answer).
+        lost = done is not None and done[0] is not None and done[0] == own.lost_task
+        if done is not None and (done[0] == own.task or lost or not own.takes_new):
             self._committed = None
         if first:
             self._beacon(now)

@@ -245,3 +245,23 @@ def test_a_member_tells_the_task_it_is_given_before_its_vehicle_flies_it() -> No
     assert 1 not in centre._handover  # its beacons already show T2
     fleet.run(until=40.0)
     assert not [e for a in fleet.apps.values() for e in a.events if isinstance(e, OrphanFound)]
+
+
+def test_a_uav_told_to_exit_does_not_count_as_flying_its_old_task() -> None:
+    """4.2.2: U2 and U7 both start on T5; the allocation gives T5 to U7 and
+    U2 exits, but U2's vehicle side takes 5 s to show it. U7 is killed once
+    it has agreed. U2 must tell "no task" meanwhile and ask for T5 again, not
+    take its own old T5 for someone flying it (chaos seed 1250238223 left T5
+    with nobody that way)."""
+    sc = load_scenario(config_path("paper_4_2_2.yaml"))
+    fleet = build_fleet(sc, fault_at=FAULT_AT, peer_timeout_s=3.0)
+    fleet.apps[2].lag_s = 5.0
+    kill_on(fleet, 7, "allocation_agreed")
+    fleet.run(until=FAULT_AT + 1.0)
+    u2 = fleet.apps[2]
+    assert u2.own(fleet.bus.now).task == 5  # the vehicle side still flies T5
+    assert u2.protocol.member_state().task is None
+    assert [a.task for a in u2.actions if a.changed] == [None]
+    fleet.run(until=40.0)
+    assert [e.task for e in u2.events if isinstance(e, OrphanFound)] == [5]
+    assert stranded(sc, fleet) == []
