@@ -18,10 +18,9 @@ How agreement is reached (no central computer, no global view):
    circle (ids), position and task. Every agent that hears a request collects
    requests until none came for `request_window_s`, and for at least a
    heartbeat period plus that window after the first (faults that strike
-   together show that far apart in telemetry), at most `collect_max_s`
-   (or that span, when longer);
-   then it runs the same `planners.division.divide` on what
-   it heard and so decides locally which centre survives and which one it
+   together show that far apart in telemetry), at most `collect_max_s` (or
+   that span, when longer); then it runs the same `planners.division.divide`
+   on what it heard and so decides locally which centre survives and which one it
    joins. A centre sends its request again every `retry_s` while it is
    collecting (`request_copies` in all) and while UAVs it expects have not
    joined: a member that missed it (one lost reception, when the centre is
@@ -327,12 +326,13 @@ class ReplanProtocol:
         """The agent's own state changed (a telemetry update): the only way in for it."""
         first = self.own is None
         self.own = own
-        done = self._committed
-        # Settled when the vehicle side shows the task, or says it could not
-        # take it (an exit, None, is never "lost": no lost task is no answer).
-        lost = done is not None and done[0] is not None and done[0] == own.lost_task
-        if done is not None and (done[0] == own.task or lost or not own.takes_new):
-            self._committed = None
+        if self._committed is not None:
+            # Settled when the vehicle side shows the task, or says it could
+            # not take it (an exit, None, is never "lost": no lost task is no answer).
+            task = self._committed[0]
+            if task == own.task or (task is not None and task == own.lost_task) \
+                    or not own.takes_new:
+                self._committed = None
         if first:
             self._beacon(now)
         if own.lost_task is not None and own.lost_task != self._lost_seen:
@@ -651,8 +651,7 @@ class ReplanProtocol:
 
     def _epoch_s(self) -> float:
         cfg = self.config
-        collect = max(cfg.collect_max_s, self._first_window())
-        return collect + cfg.join_window_s + cfg.estimate_window_s + cfg.ack_window_s
+        return self._collect_max() + cfg.join_window_s + cfg.estimate_window_s + cfg.ack_window_s
 
     def _due_orphans(self, now: float) -> tuple[tuple[int, int], ...]:
         return tuple(sorted((t, h) for t, (h, at) in self._orphans.items() if at <= now))
@@ -840,11 +839,15 @@ class ReplanProtocol:
         taken to be like our own vehicle's."""
         return self._own().telemetry_period_s + self.config.request_window_s
 
+    def _collect_max(self) -> float:
+        """The longest a collection lasts: `collect_max_s`, or the first
+        window when that is longer (a slow heartbeat)."""
+        return max(self.config.collect_max_s, self._first_window())
+
     def _extend_collection(self, s: Session, now: float) -> None:
         """A new request (heard or our own) keeps the collection open a little."""
-        cfg = self.config
-        cap = s.opened_at + max(cfg.collect_max_s, self._first_window())
-        s.deadline = min(max(s.deadline, now + cfg.request_window_s), cap)
+        s.deadline = min(max(s.deadline, now + self.config.request_window_s),
+                         s.opened_at + self._collect_max())
 
     def _retry(self, s: Session, now: float) -> None:
         s.next_retry = now + self.config.retry_s
