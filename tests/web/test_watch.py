@@ -1,7 +1,7 @@
 """`uav-replan watch` on a running closed loop: read-only from the mesh, the same subsystems.
 
 The closed loop runs with `--web` (its events.jsonl says where its Zenoh hub
-listens, in the first bridge process's `ready` event); the watcher joins that
+listens, in the `ready` event of the bridge process that connects to nobody); the watcher joins that
 hub with the loop's swarm key and serves its own page. The faults come 60 s
 in (6 s of wall time at x10) so the watcher has joined before them.
 """
@@ -31,7 +31,9 @@ def _hub(events: Path, timeout_s: float) -> str:
         if events.is_file():
             for line in events.read_text().splitlines():
                 e = json.loads(line)
-                if e["event"] == "ready" and e["zenoh_listen"]:
+                # The hub is the bridge process the others connect to; the
+                # others' listen endpoints are as configured, port 0.
+                if e["event"] == "ready" and e["zenoh_listen"] and not e["zenoh_connect"]:
                     return str(e["zenoh_listen"][0])
         time.sleep(0.1)
     raise AssertionError("no ready event with a listen endpoint")
