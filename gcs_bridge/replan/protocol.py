@@ -887,7 +887,16 @@ class ReplanProtocol:
             self._close(now, "decided_partially")
         else:  # a member phase: the centre went silent
             log.warning("U%d: session %s timed out in %s", self.uav_id, s.sid, s.phase.value)
+            missed = s.roster.tasks if s.phase is Phase.ROSTERED and s.roster else ()
             self._close(now, f"timeout_{s.phase.value}")
+            # Our estimates went out, so the centre may have given us one of
+            # the roster's tasks and counted it as flown; its handover watch
+            # cannot tell once we are out of its hearing. Ask for those we
+            # hear nobody fly (a chaos run left one with nobody that way).
+            own = self._own().task
+            for task in missed:
+                if task != own:
+                    self._orphan(task, self.uav_id, "inputs missed", now, allocated=False)
 
     # -- division ---------------------------------------------------------------------------
 

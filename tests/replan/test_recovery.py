@@ -122,9 +122,10 @@ def test_a_member_lost_after_the_allocation_has_its_task_flown_by_another(token:
 
 def test_a_member_that_never_gets_its_inputs_has_its_task_taken_over() -> None:
     """4.2.2: every INPUTS (and decision) to U1 is lost for the first 3 s.
-    U1 times out and keeps flying T1; its centre, whose allocation gave U1
-    T2, sees U1's beacons still say T1 when the handover time is up, and
-    asks for T2 again; in that epoch U1 hears its inputs and takes T2."""
+    U1 times out, keeps flying T1 and asks for the roster's T2, which it
+    hears nobody fly; its centre, whose allocation gave U1 T2, sees U1's
+    beacons still say T1 when the handover time is up and finds the same.
+    One epoch follows; in it U1 hears its inputs and takes T2."""
     sc = load_scenario(config_path("paper_4_2_2.yaml"))
 
     def link(tx: int, rx: int, t: Transmission, now: float) -> float | None:
@@ -138,9 +139,13 @@ def test_a_member_that_never_gets_its_inputs_has_its_task_taken_over() -> None:
     outcomes = [e.outcome for e in fleet.apps[1].events if isinstance(e, SessionClosed)]
     assert outcomes[0] == "timeout_rostered"  # the first epoch really failed for U1
     found = [e for a in fleet.apps.values() for e in a.events if isinstance(e, OrphanFound)]
-    assert [(e.task, e.holder, e.reason) for e in found] == [(2, 1, "not taken")]
-    handover = fleet.apps[3].config.handover_s
-    assert found[0].at >= FAULT_AT + handover
+    assert sorted((e.task, e.holder, e.reason) for e in found) == [
+        (2, 1, "inputs missed"), (2, 1, "not taken")]
+    cfg = fleet.apps[3].config
+    assert min(e.at for e in found) >= FAULT_AT + min(cfg.handover_s, cfg.member_timeout_s)
+    again = {e.sid for a in fleet.apps.values() for e in a.events
+             if isinstance(e, AllocationAgreed) and 2 in e.inputs.tasks} - {(3, 1)}
+    assert len(again) == 1
     assert finals(fleet)[1] == 2 and stranded(sc, fleet) == []
 
 
@@ -265,3 +270,35 @@ def test_a_uav_told_to_exit_does_not_count_as_flying_its_old_task() -> None:
     fleet.run(until=40.0)
     assert [e.task for e in u2.events if isinstance(e, OrphanFound)] == [5]
     assert stranded(sc, fleet) == []
+
+
+def test_a_member_that_misses_its_inputs_out_of_its_centres_hearing_asks_again() -> None:
+    """4.2.2: as above, U1 never gets the INPUTS that give it T2, and now its
+    centre U3 no longer hears U1's beacons either (U1 flew out of its reach):
+    the handover watch cannot tell. U1 knows it sent estimates for T2 and
+    heard no outcome; when it times out it asks for the roster's tasks it
+    hears nobody fly (T2), and takes it (chaos seed 587872318 left
+    T2 with nobody, U4 in U1's place, most likely this way: it did not
+    replay in 22 tries)."""
+    sc = load_scenario(config_path("paper_4_2_2.yaml"))
+
+    allocated = False
+
+    def link(tx: int, rx: int, t: Transmission, now: float) -> float | None:
+        nonlocal allocated
+        kind = t.envelope.kind
+        allocated |= kind == "inputs"
+        if rx == 1 and kind in ("inputs", "decision") and now < FAULT_AT + 3.0:
+            return None
+        if tx == 1 and rx == 3 and kind == "beacon" and allocated:
+            return None
+        return 0.0
+
+    fleet = build_fleet(sc, fault_at=FAULT_AT, link=link)
+    fleet.run(until=40.0)
+    assert_quiet(fleet)
+    outcomes = [e.outcome for e in fleet.apps[1].events if isinstance(e, SessionClosed)]
+    assert outcomes[0] == "timeout_rostered"
+    found = [e for a in fleet.apps.values() for e in a.events if isinstance(e, OrphanFound)]
+    assert [(e.task, e.holder) for e in found] == [(2, 1)]
+    assert finals(fleet)[1] == 2 and stranded(sc, fleet) == []
