@@ -70,8 +70,18 @@ Protocol behaviour (MAVLink mission protocol, with PX4's timeouts):
   (distance from home) may refuse flown positions.
 - Download: MISSION_REQUEST_LIST -> MISSION_COUNT; MISSION_REQUEST_INT and the
   legacy MISSION_REQUEST are both answered with MISSION_ITEM_INT (the spec's
-  rule; PX4 answers MISSION_ITEM to the latter). Download is stateless; a seq
-  beyond the store is answered with MISSION_ACK INVALID_SEQUENCE.
+  rule; PX4 answers MISSION_ITEM to the latter). As PX4's SENDLIST state
+  (`handle_mission_request_list`, `handle_mission_request_both`,
+  `handle_mission_ack`, `send`): a request outside a download is ignored
+  without a word; in one, only the next seq or the last one again is
+  answered, any other (or one beyond the count) aborts it with MISSION_ACK
+  ERROR and "WPM: REJ. CMD: Req. WP was unexpected". The partner's
+  MISSION_ACK ends it, as does 5 s without a request
+  (MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT, mavlink_mission.h: "Operation
+  timeout"), or a new REQUEST_LIST once every item went out. Meanwhile a
+  MISSION_COUNT is refused with MISSION_ACK ERROR ("WPM: IGN MISSION_COUNT:
+  Busy"), and another partner's REQUEST_LIST is ignored ("Mission download
+  request ignored, already active").
 - MISSION_CLEAR_ALL clears one type, or all three for MAV_MISSION_TYPE_ALL.
   Unknown mission types are UNSUPPORTED.
 """
@@ -322,11 +332,10 @@ def check_item(
     return None
 
 
-def statustext(text: str) -> Any:
-    """A STATUSTEXT at the severity PX4's mission manager uses for its
-    refusals (`send_statustext_critical`)."""
-    return mavlink.MAVLink_statustext_message(
-        mavlink.MAV_SEVERITY_CRITICAL, text.encode()[:STATUSTEXT_LEN])
+def statustext(text: str, severity: int = mavlink.MAV_SEVERITY_CRITICAL) -> Any:
+    """A STATUSTEXT, by default at the severity PX4's mission manager uses
+    for its refusals (`send_statustext_critical`)."""
+    return mavlink.MAVLink_statustext_message(severity, text.encode()[:STATUSTEXT_LEN])
 
 
 class MissionStore(Protocol):
@@ -353,7 +362,8 @@ class MissionStore(Protocol):
 
 class _State(Enum):
     IDLE = "idle"
-    RECEIVING = "receiving"
+    RECEIVING = "receiving"  # PX4's MAVLINK_WPM_STATE_GETLIST
+    SENDING = "sending"  # MAVLINK_WPM_STATE_SENDLIST
 
 
 @dataclass(frozen=True)
@@ -385,10 +395,12 @@ class MissionServer:
         item_timeout_s: float = 0.25,
         retries: int = 5,
         position_check: PositionCheck | None = None,
+        action_timeout_s: float = 5.0,
     ) -> None:
         self.capacity = dict(capacity)
         self.item_timeout_s = item_timeout_s
         self.retries = retries
+        self.action_timeout_s = action_timeout_s
         self.position_check = position_check
         self._stores: dict[int, tuple[MissionItem, ...]] = {t: () for t in self.capacity}
         self.current = 0  # reported in downloaded items' `current` flag
@@ -401,6 +413,7 @@ class MissionServer:
         self._deadline: float | None = None
         self._tries = 0
         self._last_done: tuple[tuple[int, int], int, int] | None = None  # partner, count, type
+        self._next_sent = 0  # download: the seq the partner should ask for next
         self._ok = 0
         self._failed = 0
         self._resent = 0
@@ -441,22 +454,22 @@ class MissionServer:
         if kind in ("MISSION_ITEM_INT", "MISSION_ITEM"):
             return self._on_item(msg, src, now)
         if kind == "MISSION_REQUEST_LIST":
-            store = self._stores.get(msg.mission_type)
-            if store is None:
-                return self._ack(src, int(mavlink.MAV_MISSION_UNSUPPORTED), msg.mission_type)
-            return MissionOutput(send=(
-                mavlink.MAVLink_mission_count_message(src[0], src[1], len(store),
-                                                      msg.mission_type),
-            ))
+            return self._on_request_list(msg, src, now)
         if kind in ("MISSION_REQUEST_INT", "MISSION_REQUEST"):
-            return self._on_request(msg, src)
+            return self._on_request(msg, src, now)
         if kind == "MISSION_CLEAR_ALL":
             return self._on_clear(msg, src)
-        return MissionOutput()  # MISSION_ACK after a download, or not ours
+        if (kind == "MISSION_ACK" and self._state is _State.SENDING and src == self._partner
+                and msg.mission_type == self._type):
+            self._idle()  # the end of a download (or its abort), whatever the result
+        return MissionOutput()
 
     def handle_timer(self, now: float) -> MissionOutput:
         if self._deadline is None or now < self._deadline:
             return MissionOutput()
+        if self._state is _State.SENDING:
+            self._idle()  # the partner stopped asking (PX4's "Operation timeout")
+            return MissionOutput(send=(statustext("Operation timeout"),))
         if self._tries >= self.retries:
             logger.info("upload from %s timed out at item %d", self._partner, self._expected)
             return self._fail(int(mavlink.MAV_MISSION_OPERATION_CANCELLED), "Operation timeout")
@@ -470,6 +483,9 @@ class MissionServer:
         mtype = msg.mission_type
         if self.receiving and src != self._partner:
             return self._ack(src, int(mavlink.MAV_MISSION_DENIED), mtype)
+        if self._state is _State.SENDING:
+            return self._ack(src, int(mavlink.MAV_MISSION_ERROR), mtype,
+                             "WPM: IGN MISSION_COUNT: Busy")
         if mtype not in self.capacity:
             return self._ack(src, int(mavlink.MAV_MISSION_UNSUPPORTED), mtype,
                              f"IGN MISSION_COUNT: mission type {mtype} unknown")
@@ -528,6 +544,10 @@ class MissionServer:
         self._last_done = (src, self._count, self._type)
         return self._commit(tuple(self._received), src, self._type)
 
+    def _idle(self) -> None:
+        self._state = _State.IDLE
+        self._deadline = None
+
     def _request(self, now: float) -> MissionOutput:
         self._deadline = now + self.item_timeout_s
         p = self._partner
@@ -562,10 +582,36 @@ class MissionServer:
 
     # -- download and clear -----------------------------------------------------
 
-    def _on_request(self, msg: Any, src: tuple[int, int]) -> MissionOutput:
-        store = self._stores.get(msg.mission_type, ())
-        if msg.seq >= len(store):
-            return self._ack(src, int(mavlink.MAV_MISSION_INVALID_SEQUENCE), msg.mission_type)
+    def _on_request_list(self, msg: Any, src: tuple[int, int], now: float) -> MissionOutput:
+        mtype = msg.mission_type
+        store = self._stores.get(mtype)
+        if store is None:
+            return self._ack(src, int(mavlink.MAV_MISSION_UNSUPPORTED), mtype)
+        if self._state is _State.SENDING and self._next_sent == len(self._stores[self._type]):
+            self._idle()  # every item went out and the ACK was lost: a new download may start
+        if not (self._state is _State.IDLE or (self._state is _State.SENDING
+                                               and (src, mtype) == (self._partner, self._type))):
+            return MissionOutput(send=(statustext(
+                "Mission download request ignored, already active", mavlink.MAV_SEVERITY_INFO),))
+        self._state = _State.SENDING
+        self._partner, self._type, self._next_sent = src, mtype, 0
+        self._deadline = now + self.action_timeout_s
+        return MissionOutput(send=(
+            mavlink.MAVLink_mission_count_message(src[0], src[1], len(store), mtype),))
+
+    def _on_request(self, msg: Any, src: tuple[int, int], now: float) -> MissionOutput:
+        if self._state is not _State.SENDING:
+            return MissionOutput()  # PX4 ignores requests outside a download, silently
+        if src != self._partner or msg.mission_type != self._type:
+            return MissionOutput()
+        store = self._stores[self._type]
+        self._deadline = now + self.action_timeout_s
+        if msg.seq == self._next_sent and msg.seq < len(store):
+            self._next_sent += 1
+        elif msg.seq != self._next_sent - 1:
+            self._idle()
+            return self._ack(src, int(mavlink.MAV_MISSION_ERROR), self._type,
+                             "WPM: REJ. CMD: Req. WP was unexpected")
         # PX4 flags the item whose seq is the mission's current one, whatever the type.
         return MissionOutput(send=(store[msg.seq].to_msg(src[0], src[1],
                                                           msg.seq == self.current),))
@@ -575,9 +621,8 @@ class MissionServer:
         types = list(self.capacity) if mtype == MAV_MISSION_TYPE_ALL else [mtype]
         if mtype != MAV_MISSION_TYPE_ALL and mtype not in self.capacity:
             return self._ack(src, int(mavlink.MAV_MISSION_UNSUPPORTED), mtype)
-        if self.receiving:
-            self._state = _State.IDLE
-            self._deadline = None
+        if self._state is not _State.IDLE:
+            self._idle()
         for t in types:
             self._stores[t] = ()
         out = self._ack(src, int(mavlink.MAV_MISSION_ACCEPTED), mtype)

@@ -483,6 +483,19 @@ class MissionClient:
             if result != mavlink2.MAV_MISSION_ACCEPTED:
                 self._retry_or_fail(MissionNackError(result, self._operation.value), now)
             return
+        if (self._phase is _Phase.UP_COUNT and result == mavlink2.MAV_MISSION_ERROR
+                and self._attempts < self.config.retries and self._last_sent is not None):
+            # "Not accepting mission commands right now": PX4 is still in a
+            # download whose final ACK it did not get, as after a readback on
+            # a lossy link (MavlinkMissionManager stays in SENDLIST up to 5 s,
+            # "IGN MISSION_COUNT: Busy"); that ACK ends it. Harmless to a
+            # vehicle in no download; the NACK stands once the retries are spent.
+            log.debug("sys %d: MISSION_COUNT refused (busy?): ACK, then the count again",
+                      self.target_system)
+            self._attempts += 1
+            self._out += [self._download_ack(), self._last_sent]
+            self._timer = now + self._step_timeout
+            return
         if result in self.config.notices and self._phase is _Phase.UP_ITEMS:
             log.debug("sys %d: mission ACK %d during the upload, going on", self.target_system,
                       result)
@@ -587,16 +600,18 @@ class MissionClient:
             return
         self._done(TransferOutcome(self._operation, self._items, accepted_at=now))
 
-    def _finish_download(self, now: float) -> None:
-        self._out.append(
-            msg(
-                "MISSION_ACK",
-                target_system=self.target_system,
-                target_component=self.target_component,
-                type=mavlink2.MAV_MISSION_ACCEPTED,
-                mission_type=self.mission_type,
-            )
+    def _download_ack(self) -> MavMessage:
+        """The MISSION_ACK that ends a download (the vehicle answers nothing)."""
+        return msg(
+            "MISSION_ACK",
+            target_system=self.target_system,
+            target_component=self.target_component,
+            type=mavlink2.MAV_MISSION_ACCEPTED,
+            mission_type=self.mission_type,
         )
+
+    def _finish_download(self, now: float) -> None:
+        self._out.append(self._download_ack())
         got = tuple(self._received)
         if self._operation is Operation.UPLOAD:
             err = compare_missions(self._items, got, self._verify_from, self._same)

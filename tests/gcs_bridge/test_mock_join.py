@@ -43,6 +43,37 @@ def test_lossy_uploads_against_mock_core_all_succeed_and_read_back() -> None:
         assert out.items == tuple(items)
 
 
+def test_an_upload_right_after_a_readback_whose_ack_was_lost_goes_through() -> None:
+    """PX4 stays in its download (SENDLIST) until the readback's MISSION_ACK
+    or 5 s, and refuses a MISSION_COUNT meanwhile (MAV_MISSION_ERROR). The
+    client answers that refusal with the ACK again, then the count: the next
+    upload does not wait out PX4's timeout (nor fail with a short one)."""
+    j = Join()
+    j.advance(1.5)
+    sent = j.session.messages_to_send
+    lost = []
+
+    def losing_the_first_ack() -> list[object]:
+        out = sent()
+        acks = [m for m in out if m.get_type() == "MISSION_ACK"]
+        if acks and not lost:
+            lost.append(acks[0])
+            out.remove(acks[0])
+        return out
+
+    j.session.messages_to_send = losing_the_first_ack  # type: ignore[method-assign]
+    j.session.mission.upload(mission(5), j.now, verify=True)
+    assert j.run_until(j.session.mission.poll).verified and lost
+    t0 = j.now
+    j.session.mission.upload(mission(5, 1), j.now)
+    out = j.run_until(j.session.mission.poll)
+    assert out.ok, out.error
+    assert j.now - t0 < 0.5
+    refusals = [m for m in j.received if m.get_type() == "MISSION_ACK"
+                and m.type == mavlink2.MAV_MISSION_ERROR]
+    assert len(refusals) == 1
+
+
 def test_commands_fly_the_mission() -> None:
     j = Join()
     j.advance(1.5)

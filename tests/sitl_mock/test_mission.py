@@ -28,11 +28,61 @@ def test_legacy_mission_request_is_answered_with_item_int() -> None:
     assert len(download(g, "MISSION_REQUEST")) == 5
 
 
-def test_download_beyond_the_end_is_invalid_sequence() -> None:
+def _texts(r: list[Any]) -> list[str]:
+    return [m.text for m in of(r, "STATUSTEXT")]
+
+
+def test_a_download_answers_only_the_next_request_or_the_last_again() -> None:
+    """PX4's SENDLIST state (mavlink_mission.cpp, handle_mission_request_both)."""
     g = new()
     upload(g, square())
+    assert g.send(M.MAVLink_mission_request_int_message(1, 1, 0, 0)) == []  # no download yet
+    r = g.send(M.MAVLink_mission_request_list_message(1, 1, 0))
+    assert [m.count for m in of(r, "MISSION_COUNT")] == [5]
+    for seq in (0, 1, 1, 2):  # the next, the next, the last again, the next
+        got = of(g.send(M.MAVLink_mission_request_int_message(1, 1, seq, 0)), "MISSION_ITEM_INT")
+        assert [m.seq for m in got] == [seq]
+    r = g.send(M.MAVLink_mission_request_int_message(1, 1, 4, 0))  # 3 skipped: aborted
+    assert [m.type for m in of(r, "MISSION_ACK")] == [M.MAV_MISSION_ERROR]
+    assert _texts(r) == ["WPM: REJ. CMD: Req. WP was unexpected"]
+    assert g.send(M.MAVLink_mission_request_int_message(1, 1, 3, 0)) == []  # idle again
+
+
+def test_a_download_beyond_the_end_is_aborted() -> None:
+    g = new()
+    upload(g, square())
+    g.send(M.MAVLink_mission_request_list_message(1, 1, 0))
     r = g.send(M.MAVLink_mission_request_int_message(1, 1, 9, 0))
-    assert [m.type for m in of(r, "MISSION_ACK")] == [M.MAV_MISSION_INVALID_SEQUENCE]
+    assert [m.type for m in of(r, "MISSION_ACK")] == [M.MAV_MISSION_ERROR]
+
+
+def test_an_upload_during_a_download_is_busy_until_the_ack_or_5_s() -> None:
+    """PX4 stays in SENDLIST until the GCS's final MISSION_ACK (a lossy link
+    may lose it) or 5 s without a request (MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT)."""
+    g = new()
+    items = square()
+    upload(g, items)
+    g.send(M.MAVLink_mission_request_list_message(1, 1, 0))
+    for seq in range(len(items)):
+        g.send(M.MAVLink_mission_request_int_message(1, 1, seq, 0))
+    r = g.send(M.MAVLink_mission_count_message(1, 1, len(items), 0))  # its ACK was lost
+    assert [m.type for m in of(r, "MISSION_ACK")] == [M.MAV_MISSION_ERROR]
+    assert _texts(r) == ["WPM: IGN MISSION_COUNT: Busy"]
+    assert _texts(g.advance(5.1)) == ["Operation timeout"]
+    assert upload(g, items) == M.MAV_MISSION_ACCEPTED
+    # with the ACK, at once
+    download(g)
+    assert upload(g, items) == M.MAV_MISSION_ACCEPTED
+
+
+def test_a_new_download_may_start_once_every_item_went_out() -> None:
+    g = new()
+    items = square()
+    upload(g, items)
+    g.send(M.MAVLink_mission_request_list_message(1, 1, 0))
+    for seq in range(len(items)):
+        g.send(M.MAVLink_mission_request_int_message(1, 1, seq, 0))
+    assert len(download(g)) == len(items)  # no ACK for the first: PX4's maybe_completed
 
 
 def test_lost_requests_are_resent_after_250ms() -> None:
@@ -218,6 +268,7 @@ def test_upload_is_atomic_under_any_loss(n_old: int, n_new: int, losses: list[bo
     fresh = square(n_new, side=80)
     result = upload(g, fresh, tries=3)
     g.drop_up = g.drop_down = lambda m: False
+    g.advance(2.0)  # an upload left half done times out first: PX4 ignores a download then
     held = download(g)
     if result == M.MAV_MISSION_ACCEPTED:
         assert all(same(a, b) for a, b in zip(fresh, held, strict=True))

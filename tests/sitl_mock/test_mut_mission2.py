@@ -81,6 +81,11 @@ def request(s: MissionServer, seq: int, mtype: int = 0) -> Any:
     return s.handle(_wire(mav.MAVLink_mission_request_int_message(1, 1, seq, mtype)), 0.0)
 
 
+def listed(s: MissionServer, mtype: int = 0) -> Any:
+    """MISSION_REQUEST_LIST: PX4 answers item requests only in a download."""
+    return s.handle(_wire(mav.MAVLink_mission_request_list_message(1, 1, mtype)), 0.0)
+
+
 # -- readback (format_mavlink_mission_item of what parse_mavlink_mission_item kept) --------
 
 
@@ -233,16 +238,17 @@ def test_replies_are_addressed_to_the_partner_with_the_type() -> None:
     out = upload(s, [vertex(0), vertex(1), vertex(2)], mtype=1)
     a = ack(out)
     assert (a.target_system, a.target_component, a.type, a.mission_type) == (255, 190, 0, 1)
-    (cnt,) = s.handle(_wire(mav.MAVLink_mission_request_list_message(1, 1, 1)), 0.0).send
+    (cnt,) = listed(s, 1).send
     assert (cnt.target_system, cnt.target_component, cnt.count, cnt.mission_type) == (255, 190,
                                                                                       3, 1)
-    (it,) = request(s, 1, 1).send
+    (it,) = request(s, 0, 1).send
     assert (it.target_system, it.target_component, it.mission_type) == (255, 190, 1)
 
 
 def test_current_flag_on_a_new_server_is_item_0_of_any_type() -> None:
     s = MissionServer()
     upload(s, [vertex(0), vertex(1), vertex(2)], mtype=1)  # a fence upload keeps `current`
+    listed(s, 1)
     assert [request(s, k, 1).send[0].current for k in range(3)] == [1, 0, 0]
 
 
@@ -252,6 +258,7 @@ def test_a_new_mission_and_a_clear_reset_current_to_0() -> None:
     s.current = 2
     upload(s, [wp(0), wp(1), wp(2)])
     assert s.current == 0
+    listed(s)
     assert [request(s, k).send[0].current for k in range(3)] == [1, 0, 0]
     for mtype in (0, 255):
         s.current = 2
@@ -285,12 +292,23 @@ def test_unknown_type_in_count_is_unsupported_with_a_statustext() -> None:
     assert not s.receiving
 
 
-@pytest.mark.parametrize(("seq", "mtype"), [(0, 7), (3, 0)])
-def test_download_of_a_missing_item_is_invalid_sequence(seq: int, mtype: int) -> None:
+@pytest.mark.parametrize("mtype", [0, 1])
+def test_download_of_a_missing_item_aborts_it(mtype: int) -> None:
+    """PX4's handle_mission_request_both: MISSION_ERROR, and the download is over."""
     s = MissionServer()
     upload(s, [wp(0), wp(1), wp(2)])
-    a = ack(request(s, seq, mtype))
-    assert (a.type, a.mission_type) == (mav.MAV_MISSION_INVALID_SEQUENCE, mtype)
+    listed(s, mtype)
+    a = ack(request(s, 3 if mtype == 0 else 0, mtype))
+    assert (a.type, a.mission_type) == (mav.MAV_MISSION_ERROR, mtype)
+    assert request(s, 0, mtype).send == ()
+
+
+def test_a_request_of_another_type_than_the_download_is_ignored() -> None:
+    s = MissionServer()
+    upload(s, [wp(0), wp(1), wp(2)])
+    listed(s, 0)
+    assert request(s, 0, 7).send == () and request(s, 0, 1).send == ()
+    assert [m.seq for m in request(s, 0, 0).send] == [0]
 
 
 # -- upload state machine -----------------------------------------------------------------

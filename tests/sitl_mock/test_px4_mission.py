@@ -214,6 +214,7 @@ def typed_download(g: Gcs, mtype: int) -> list[Any]:
     got = [of(g.send(M.MAVLink_mission_request_int_message(1, 1, s, mtype)),
               "MISSION_ITEM_INT")[0] for s in range(cnt.count)]
     assert all(m.mission_type == mtype for m in got)
+    g.send(M.MAVLink_mission_ack_message(1, 1, 0, mtype))  # ends PX4's download state
     return got
 
 
