@@ -8,6 +8,12 @@ MAVLink 2, whichever module imports it first.
 it started, or an inet socket it or its processes opened, is still there at
 its end (tests/support/leftovers.py says how that is found).
 
+Commands started in the background by a non-interactive shell (`cmd &`, as
+a script or CI may run pytest) inherit SIGINT ignored, and a Python child then
+never turns SIGINT into KeyboardInterrupt: the tests that interrupt a command
+would fail. So the test process handles SIGINT as an interactive one does, and
+its children start with the default disposition.
+
 `uav-replan`'s `main()` configures the process's logging, as a command line
 does; tests that call it in-process get pytest's logging back afterwards.
 """
@@ -16,6 +22,7 @@ from __future__ import annotations
 
 import logging
 import os
+import signal
 from collections.abc import Iterator
 
 import pytest
@@ -23,6 +30,8 @@ import pytest
 from tests.support.leftovers import MARK_VAR, Leftovers, supported
 
 os.environ["MAVLINK20"] = "1"
+if signal.getsignal(signal.SIGINT) is signal.SIG_IGN:
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 @pytest.fixture
