@@ -207,6 +207,9 @@ def run_upload(args: Any) -> int:
         adapter.close()
     if out.error is not None:
         return fail(args, str(out.error), 1)
+    if out.unverified is not None:
+        return fail(args, f"the vehicle accepted the mission, but its readback failed: "
+                    f"{out.unverified}", 1)
     what = "uploaded and verified" if out.verified else "uploaded"
     print(f"{len(mission.items)} items {what} in {time.monotonic() - t0:.2f} s", file=sys.stderr)
     return 0

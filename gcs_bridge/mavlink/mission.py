@@ -258,6 +258,9 @@ class TransferOutcome:
     # upload: when the vehicle accepted the new mission (its MISSION_ACK),
     # before any readback; on the clock the client was driven with
     accepted_at: float | None = None
+    # upload: the vehicle accepted it (the mission is in force) but the
+    # readback asked for did not complete, and why
+    unverified: MissionError | None = None
 
     @property
     def ok(self) -> bool:
@@ -635,6 +638,16 @@ class MissionClient:
             isinstance(error, MissionNackError) and error.result in self.config.restart_on
         )
         if not transient or self._restarts >= self.config.transfer_retries:
+            if self._operation is Operation.UPLOAD and self._accepted_at is not None:
+                # The readback gave up, not the upload: the vehicle's ACCEPTED
+                # put the new mission in force (PX4 switches stores before it
+                # ACKs). A sped-up PX4 ends a download after 5 s of its own
+                # clock without a request, which heavy loss can make every try hit.
+                log.warning("sys %d: mission accepted, but its readback failed: %s",
+                            self.target_system, error)
+                self._done(TransferOutcome(self._operation, self._items,
+                                           accepted_at=self._accepted_at, unverified=error))
+                return
             self._fail(error)
             return
         self._restarts += 1

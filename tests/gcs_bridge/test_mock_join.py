@@ -17,7 +17,7 @@ from gcs_bridge.mavlink.codec import mavlink2
 from gcs_bridge.mavlink.dialect import dialect_of
 from gcs_bridge.mavlink.faults import Cause, FaultTable
 from gcs_bridge.mavlink.files import waypoints_to_items
-from gcs_bridge.mavlink.mission import MissionItem
+from gcs_bridge.mavlink.mission import MissionItem, MissionTimeoutError
 from gcs_bridge.mavlink.telemetry import WatchdogConfig
 from planners.model import FaultType, Level
 
@@ -72,6 +72,28 @@ def test_an_upload_right_after_a_readback_whose_ack_was_lost_goes_through() -> N
     refusals = [m for m in j.received if m.get_type() == "MISSION_ACK"
                 and m.type == mavlink2.MAV_MISSION_ERROR]
     assert len(refusals) == 1
+
+
+def test_an_accepted_upload_whose_readback_fails_is_in_force_unverified() -> None:
+    """The vehicle ACCEPTED the mission (PX4 has switched to it), then no
+    readback request gets through: the outcome is the new mission, not
+    verified, with why; never "failed", which would make the bridge believe
+    the old mission flies (chaos seed 1129919605 did, once PX4's 5 s download
+    timeout at x10 ended every readback on a 19 % lossy link)."""
+    j = Join()
+    j.advance(1.5)
+    sent = j.session.messages_to_send
+
+    def no_readback() -> list[object]:
+        return [m for m in sent() if m.get_type() != "MISSION_REQUEST_INT"]
+
+    j.session.messages_to_send = no_readback  # type: ignore[method-assign]
+    items = mission(5)
+    j.session.mission.upload(items, j.now, verify=True)
+    out = j.run_until(j.session.mission.poll)
+    assert out.ok and not out.verified and out.accepted_at is not None
+    assert isinstance(out.unverified, MissionTimeoutError)
+    assert [(it.x, it.y) for it in j.core.mission.items] == [(it.x, it.y) for it in items]
 
 
 def test_commands_fly_the_mission() -> None:
