@@ -491,8 +491,13 @@ class VehicleController:
 
     def _uploaded(self, out: TransferOutcome, now: float) -> None:
         initial = self.phase is Flight.UPLOAD
-        if not out.ok:
-            self._event(UploadFailed(at=now, initial=initial, error=str(out.error)))
+        # An accepted mission whose readback failed is in force: PX4 flies it
+        # (it switched stores before its ACK); a vehicle that rewrites in
+        # place starts only what was read back, as if the upload had failed.
+        unchecked = out.unverified is not None and not self.dialect.atomic_upload
+        if not out.ok or unchecked:
+            self._event(UploadFailed(at=now, initial=initial,
+                                     error=str(out.error or out.unverified)))
             if initial:
                 self._go(Input.REFUSED)
             elif self.dialect.atomic_upload:

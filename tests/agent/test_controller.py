@@ -430,6 +430,30 @@ def test_ardupilot_a_failed_in_flight_upload_sends_the_vehicle_home() -> None:
     assert f.of(1, ExitAcked)  # the RTL was acknowledged
 
 
+MISSION_REQUEST_INT = mavlink2.MAVLINK_MSG_ID_MISSION_REQUEST_INT
+
+
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_an_accepted_mission_whose_readback_fails(autopilot: str) -> None:
+    """Every readback request lost, after the vehicle ACCEPTED the new
+    mission for T3. PX4 has switched to it: the bridge says T3 and the
+    vehicle flies T3 (believing the old one, as before, broke the chaos
+    invariant). ArduPilot flies only what was read back: it goes home."""
+    f, gate, _ = reach(F.FLY, autopilot=autopilot)
+    gate.rule = lambda d, frame: d == "up" and message_id(frame) == MISSION_REQUEST_INT
+    f.act(1, Action(3, True))
+    f.run_until(lambda: phase(f) is not F.UPLOAD_NEW, limit_s=120)
+    ctl = f.agents[1].controller
+    if autopilot == "px4":
+        f.run_until(lambda: phase(f) is F.FLY, limit_s=120)
+        assert ctl.task == 3 and not f.of(1, UploadFailed)
+        (acked,) = [e for e in f.of(1, MissionAcked) if not e.initial]  # type: ignore[attr-defined]
+        assert not acked.verified  # type: ignore[attr-defined]
+        assert distance(stored_goal(f) or (1e9, 0), TASKS[3]) < 1.0
+    else:
+        assert phase(f) is F.EXITED and ctl.task is None and f.of(1, UploadFailed)
+
+
 def test_ardupilot_an_unacknowledged_restart_sends_the_vehicle_home() -> None:
     """PX4 flies a new mission whose start went unacknowledged; ArduPilot was
     told to hold first and would hold for ever, so it is sent home."""
