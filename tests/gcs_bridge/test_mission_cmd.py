@@ -34,6 +34,29 @@ def test_bad_inputs_exit_2(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -
     assert "error: --signing-key: expected hexadecimal digits" in capsys.readouterr().err
 
 
+def test_an_accepted_upload_whose_readback_failed_exits_1_saying_so(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str], monkeypatch: pytest.MonkeyPatch
+) -> None:
+    from gcs_bridge.cli import mission as cli_mission
+    from gcs_bridge.mavlink.mission import MissionTimeoutError, Operation, TransferOutcome
+
+    good = tmp_path / "m.plan"
+    items = tuple(waypoints_to_items([(0, 0)], ORIGIN, 10.0))
+    save(MissionFile(items), good)
+
+    class Link:
+        def close(self) -> None:
+            pass
+
+    monkeypatch.setattr(cli_mission, "_open", lambda args: (Link(), None))
+    monkeypatch.setattr(cli_mission, "_transfer", lambda *a: TransferOutcome(
+        Operation.UPLOAD, items, accepted_at=1.0,
+        unverified=MissionTimeoutError("upload", "item 0", 5)))
+    assert main(["upload", "udpin:127.0.0.1:0", str(good), "--verify"]) == 1
+    err = capsys.readouterr().err
+    assert "the vehicle accepted the mission, but its readback failed" in err
+
+
 @pytest.mark.network
 @pytest.mark.timeout(60)
 def test_no_vehicle_exits_1(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
