@@ -281,7 +281,6 @@ def test_a_member_that_misses_its_inputs_out_of_its_centres_hearing_asks_again()
     T2 with nobody, U4 in U1's place, most likely this way: it did not
     replay in 22 tries)."""
     sc = load_scenario(config_path("paper_4_2_2.yaml"))
-
     allocated = False
 
     def link(tx: int, rx: int, t: Transmission, now: float) -> float | None:

@@ -1,8 +1,9 @@
 """`uav-replan watch` on a running closed loop: read-only from the mesh, the same subsystems.
 
 The closed loop runs with `--web` (its events.jsonl says where its Zenoh hub
-listens, in the `ready` event of the bridge process that connects to nobody); the watcher joins that
-hub with the loop's swarm key and serves its own page. The faults come 60 s
+listens, in the `ready` event of the bridge process that connects to
+nobody); the watcher joins that hub with the loop's swarm key and serves its
+own page. The faults come 60 s
 in (6 s of wall time at x10) so the watcher has joined before them.
 """
 
