@@ -634,8 +634,14 @@ class MissionClient:
         and a download changes nothing; a definitive NACK (bad frame, no
         space, invalid param) is never retried.
         """
+        # PX4 aborts a download with MISSION_ERROR when a request comes out of
+        # order (a late duplicate on a jittery link, `handle_mission_request_both`);
+        # a download changes nothing, so it is started again.
+        reading = self._phase in (_Phase.DOWN_COUNT, _Phase.DOWN_ITEMS)
         transient = isinstance(error, MissionTimeoutError) or (
-            isinstance(error, MissionNackError) and error.result in self.config.restart_on
+            isinstance(error, MissionNackError) and (
+                error.result in self.config.restart_on
+                or (reading and error.result == mavlink2.MAV_MISSION_ERROR))
         )
         if not transient or self._restarts >= self.config.transfer_retries:
             if self._operation is Operation.UPLOAD and self._accepted_at is not None:
@@ -659,7 +665,7 @@ class MissionClient:
             self._restarts,
             self.config.transfer_retries,
         )
-        if self._phase in (_Phase.DOWN_COUNT, _Phase.DOWN_ITEMS):
+        if reading:
             self._start_download(now)  # a download, or the readback of an upload
         elif self._phase is _Phase.CLEAR:
             self._start_clear(now)

@@ -96,6 +96,28 @@ def test_an_accepted_upload_whose_readback_fails_is_in_force_unverified() -> Non
     assert [(it.x, it.y) for it in j.core.mission.items] == [(it.x, it.y) for it in items]
 
 
+def test_a_readback_aborted_by_a_late_duplicate_request_is_started_again() -> None:
+    """PX4 aborts a download when a request comes out of order (a duplicate
+    that a jittery link delivers late): MISSION_ERROR. The client starts the
+    readback again instead of failing the upload (a slow lossy-relay test
+    failed that way once)."""
+    from gcs_bridge.mavlink.codec import msg
+
+    j = Join()
+    j.advance(1.5)
+    j.session.mission.upload(mission(6), j.now, verify=True)
+    j.run_until(lambda: True if j.session.mission.progress[:2] == ("verify", 3) else None)
+    late = msg("MISSION_REQUEST_INT", target_system=1, target_component=1, seq=0,
+               mission_type=0)
+    late._header.srcSystem, late._header.srcComponent = 255, 190
+    j._vehicle_out(j.core.receive(j.codec.encode(late), j.now))
+    out = j.run_until(j.session.mission.poll)
+    assert out.ok and out.verified, out.error
+    aborts = [m for m in j.received if m.get_type() == "MISSION_ACK"
+              and m.type == mavlink2.MAV_MISSION_ERROR]
+    assert len(aborts) == 1
+
+
 def test_commands_fly_the_mission() -> None:
     j = Join()
     j.advance(1.5)
