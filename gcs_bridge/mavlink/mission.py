@@ -493,11 +493,12 @@ class MissionClient:
             # a lossy link (MavlinkMissionManager stays in SENDLIST up to 5 s,
             # "IGN MISSION_COUNT: Busy"); that ACK ends it. Harmless to a
             # vehicle in no download; the NACK stands once the retries are spent.
+            # The count goes again an item timeout later, not at once: on a
+            # jittery link it could overtake the ACK and be refused again.
             log.debug("sys %d: MISSION_COUNT refused (busy?): ACK, then the count again",
                       self.target_system)
-            self._attempts += 1
-            self._out += [self._download_ack(), self._last_sent]
-            self._timer = now + self._step_timeout
+            self._out.append(self._download_ack())
+            self._timer = now + self.config.item_timeout_s  # its resend counts the attempt
             return
         if result in self.config.notices and self._phase is _Phase.UP_ITEMS:
             log.debug("sys %d: mission ACK %d during the upload, going on", self.target_system,
