@@ -17,6 +17,7 @@ from collections.abc import Mapping, Sequence
 import pytest
 
 from gcs_bridge.events import AllocationAgreed, OrphanFound, RequestSent, SessionClosed
+from gcs_bridge.mesh.bus import LinkScript
 from gcs_bridge.mesh.core import Transmission
 from gcs_bridge.replan.messages import Inputs
 from planners.model import FaultType, Scenario
@@ -120,6 +121,17 @@ def test_a_member_lost_after_the_allocation_has_its_task_flown_by_another(token:
     assert last <= FAULT_AT + 3.0 + 2 * epoch
 
 
+def run_missing_inputs(sc: Scenario, link: LinkScript) -> tuple[Fleet, list[OrphanFound]]:
+    """Fly `sc` with `link` until all is quiet; U1's first epoch must have
+    timed out after its estimates. The orphans every agent found."""
+    fleet = build_fleet(sc, fault_at=FAULT_AT, link=link)
+    fleet.run(until=40.0)
+    assert_quiet(fleet)
+    outcomes = [e.outcome for e in fleet.apps[1].events if isinstance(e, SessionClosed)]
+    assert outcomes[0] == "timeout_rostered"  # the first epoch really failed for U1
+    return fleet, [e for a in fleet.apps.values() for e in a.events if isinstance(e, OrphanFound)]
+
+
 def test_a_member_that_never_gets_its_inputs_has_its_task_taken_over() -> None:
     """4.2.2: every INPUTS (and decision) to U1 is lost for the first 3 s.
     U1 times out, keeps flying T1 and asks for the roster's T2, which it
@@ -133,12 +145,7 @@ def test_a_member_that_never_gets_its_inputs_has_its_task_taken_over() -> None:
             return None
         return 0.0
 
-    fleet = build_fleet(sc, fault_at=FAULT_AT, link=link)
-    fleet.run(until=40.0)
-    assert_quiet(fleet)
-    outcomes = [e.outcome for e in fleet.apps[1].events if isinstance(e, SessionClosed)]
-    assert outcomes[0] == "timeout_rostered"  # the first epoch really failed for U1
-    found = [e for a in fleet.apps.values() for e in a.events if isinstance(e, OrphanFound)]
+    fleet, found = run_missing_inputs(sc, link)
     assert sorted((e.task, e.holder, e.reason) for e in found) == [
         (2, 1, "inputs missed"), (2, 1, "not taken")]
     cfg = fleet.apps[3].config
@@ -293,11 +300,6 @@ def test_a_member_that_misses_its_inputs_out_of_its_centres_hearing_asks_again()
             return None
         return 0.0
 
-    fleet = build_fleet(sc, fault_at=FAULT_AT, link=link)
-    fleet.run(until=40.0)
-    assert_quiet(fleet)
-    outcomes = [e.outcome for e in fleet.apps[1].events if isinstance(e, SessionClosed)]
-    assert outcomes[0] == "timeout_rostered"
-    found = [e for a in fleet.apps.values() for e in a.events if isinstance(e, OrphanFound)]
+    fleet, found = run_missing_inputs(sc, link)
     assert [(e.task, e.holder) for e in found] == [(2, 1)]
     assert finals(fleet)[1] == 2 and stranded(sc, fleet) == []

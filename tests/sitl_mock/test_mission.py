@@ -56,15 +56,20 @@ def test_a_download_beyond_the_end_is_aborted() -> None:
     assert [m.type for m in of(r, "MISSION_ACK")] == [M.MAV_MISSION_ERROR]
 
 
+def read_without_ack(g: Gcs, items: list[Any]) -> None:
+    """Upload `items`, then download every one and send no final MISSION_ACK."""
+    upload(g, items)
+    g.send(M.MAVLink_mission_request_list_message(1, 1, 0))
+    for seq in range(len(items)):
+        g.send(M.MAVLink_mission_request_int_message(1, 1, seq, 0))
+
+
 def test_an_upload_during_a_download_is_busy_until_the_ack_or_5_s() -> None:
     """PX4 stays in SENDLIST until the GCS's final MISSION_ACK (a lossy link
     may lose it) or 5 s without a request (MAVLINK_MISSION_PROTOCOL_TIMEOUT_DEFAULT)."""
     g = new()
     items = square()
-    upload(g, items)
-    g.send(M.MAVLink_mission_request_list_message(1, 1, 0))
-    for seq in range(len(items)):
-        g.send(M.MAVLink_mission_request_int_message(1, 1, seq, 0))
+    read_without_ack(g, items)
     r = g.send(M.MAVLink_mission_count_message(1, 1, len(items), 0))  # its ACK was lost
     assert [m.type for m in of(r, "MISSION_ACK")] == [M.MAV_MISSION_ERROR]
     assert _texts(r) == ["WPM: IGN MISSION_COUNT: Busy"]
@@ -78,10 +83,7 @@ def test_an_upload_during_a_download_is_busy_until_the_ack_or_5_s() -> None:
 def test_a_new_download_may_start_once_every_item_went_out() -> None:
     g = new()
     items = square()
-    upload(g, items)
-    g.send(M.MAVLink_mission_request_list_message(1, 1, 0))
-    for seq in range(len(items)):
-        g.send(M.MAVLink_mission_request_int_message(1, 1, seq, 0))
+    read_without_ack(g, items)
     assert len(download(g)) == len(items)  # no ACK for the first: PX4's maybe_completed
 
 
