@@ -87,6 +87,12 @@ class Dialect:
     # climbing; in the air its take-off ends at once (ModeAuto::takeoff_start
     # aims at no less than the current altitude).
     takeoff_always: bool = False
+    # Item requests in flight in a readback: ArduPilot answers any request in
+    # any order and keeps no download state (`MissionItemProtocol.cpp`,
+    # `handle_mission_request_int`), so five at a time as MAVProxy asks
+    # (`MAVProxy/modules/lib/mission_item_protocol.py`, `missing_wps_to_request`);
+    # PX4 aborts a download on a request out of order, so one.
+    readback_window: int = 1
 
     @property
     def first_seq(self) -> int:
@@ -125,7 +131,9 @@ class Dialect:
         if self.atomic_upload:
             return base
         return replace(base, notices=frozenset({int(mavlink2.MAV_MISSION_INVALID_SEQUENCE)}),
-                       restart_on=base.restart_on - {int(mavlink2.MAV_MISSION_INVALID_SEQUENCE)})
+                       restart_on=base.restart_on - {int(mavlink2.MAV_MISSION_INVALID_SEQUENCE)},
+                       ended_after_last=frozenset({int(mavlink2.MAV_MISSION_ERROR)}),
+                       readback_window=self.readback_window)
 
     def same(self, sent: MissionItem, got: MissionItem) -> bool:
         """Whether `got` (read back) is what the vehicle stores of `sent`."""
@@ -145,11 +153,11 @@ class Dialect:
 
 PX4 = Dialect("px4", home_item=False, atomic_upload=True, auto=(4, 4))
 ARDUCOPTER = Dialect("ardupilot-copter", home_item=True, atomic_upload=False, auto=(3, 0),
-                     hold=4, guided=4, takeoff_always=True)
+                     hold=4, guided=4, takeoff_always=True, readback_window=5)
 ARDUPLANE = Dialect("ardupilot-plane", home_item=True, atomic_upload=False, auto=(10, 0),
-                    hold=12, can_land=False)
+                    hold=12, can_land=False, readback_window=5)
 ARDUROVER = Dialect("ardupilot-rover", home_item=True, atomic_upload=False, auto=(10, 0),
-                    hold=4, can_land=False)
+                    hold=4, can_land=False, readback_window=5)
 
 
 def dialect_of(autopilot: int | None, vehicle_type: int | None) -> Dialect:

@@ -230,6 +230,17 @@ class MissionConfig:
     # MISSION_ACK results that do not end an upload: ArduPilot answers a
     # duplicated item with INVALID_SEQUENCE and goes on (MissionItemProtocol.cpp).
     notices: frozenset[int] = frozenset()
+    # MISSION_ACK results to the last item sent again that mean the vehicle's
+    # upload has ended, complete or not: ArduPilot answers an item outside an
+    # upload MAV_MISSION_ERROR (`GCS_MAVLINK::handle_mission_item`), also when
+    # its ACCEPTED was lost. A verified upload reads back to find out; else
+    # the transfer starts again.
+    ended_after_last: frozenset[int] = frozenset()
+    # Item requests in flight during a download (or readback). 1 is the
+    # protocol's stop-and-wait, which PX4 needs: it aborts a download on a
+    # request out of order (`handle_mission_request_both`). A vehicle that
+    # answers any request (ArduPilot) may be asked for several at once.
+    readback_window: int = 1
 
     def __post_init__(self) -> None:
         if not (
@@ -237,6 +248,7 @@ class MissionConfig:
             and self.item_timeout_s > 0
             and self.retries >= 0
             and self.transfer_retries >= 0
+            and self.readback_window >= 1
         ):
             raise ValueError(f"invalid mission config {self}")
 
@@ -272,7 +284,7 @@ class _Phase(enum.Enum):
     UP_COUNT = enum.auto()  # sent MISSION_COUNT, awaiting the first request
     UP_ITEMS = enum.auto()  # answering requests; awaiting the next or the ACK
     DOWN_COUNT = enum.auto()  # sent MISSION_REQUEST_LIST, awaiting MISSION_COUNT
-    DOWN_ITEMS = enum.auto()  # requested item `_next`, awaiting it
+    DOWN_ITEMS = enum.auto()  # requested items `_next` .. `_asked` - 1, awaiting them
     CLEAR = enum.auto()  # sent MISSION_CLEAR_ALL, awaiting the ACK
 
 
@@ -311,8 +323,9 @@ class MissionClient:
         self._step_timeout = self.config.timeout_s
         self._restarts = 0
         self._count = 0
-        self._next = 0
-        self._received: list[MissionItem] = []
+        self._next = 0  # download: the first item not received yet
+        self._asked = 0  # download: items below this were requested
+        self._received: dict[int, MissionItem] = {}
         self._operation = Operation.UPLOAD
         self._outcome: TransferOutcome | None = None
         self._accepted_at: float | None = None
@@ -424,7 +437,11 @@ class MissionClient:
             self._attempts + 1,
         )
         self._attempts += 1
-        self._out.append(self._last_sent)
+        if self._phase is _Phase.DOWN_ITEMS:  # every item of the window still missing
+            self._out.extend(self._request(seq) for seq in range(self._next, self._asked)
+                             if seq not in self._received)
+        else:
+            self._out.append(self._last_sent)
         self._timer = now + self._step_timeout
 
     def receive(self, m: MavMessage, now: float) -> None:
@@ -503,6 +520,22 @@ class MissionClient:
         if result in self.config.notices and self._phase is _Phase.UP_ITEMS:
             log.debug("sys %d: mission ACK %d during the upload, going on", self.target_system,
                       result)
+            # The vehicle is in its upload and answered: its own timers go on
+            # (ArduPilot asks again after 1 s and cancels after 8 s without an
+            # item, `MissionItemProtocol::update`), so this is no lost attempt.
+            self._attempts = 0
+            return
+        if (result in self.config.ended_after_last and self._phase is _Phase.UP_ITEMS
+                and self._sent_last):
+            # The last item went out and its ACK was lost, or the vehicle gave
+            # up: only the mission it holds tells which.
+            if self._verify:
+                log.info("sys %d: mission ACK %d to the last item again: reading back",
+                         self.target_system, result)
+                self._start_download(now)
+                return
+            self._retry_or_fail(MissionNackError(result, self._operation.value), now,
+                                transient=True)
             return
         if result != mavlink2.MAV_MISSION_ACCEPTED:
             self._retry_or_fail(MissionNackError(result, self._operation.value), now)
@@ -515,25 +548,28 @@ class MissionClient:
         if self._phase is not _Phase.DOWN_COUNT:
             return  # duplicate count once items are flowing
         self._count = int(m.count)
-        self._received = []
+        self._received = {}
         self._attempts = 0
         if self._count == 0:
             self._finish_download(now)
             return
-        self._next = 0
+        self._next = self._asked = 0
         self._phase = _Phase.DOWN_ITEMS
-        self._request_item(now)
+        self._request_items(now)
 
     def _on_item(self, m: MavMessage, now: float) -> None:
-        if self._phase is not _Phase.DOWN_ITEMS or int(m.seq) != self._next:
-            return  # duplicate or out of order: we re-request what we miss
-        self._received.append(MissionItem.from_message(m))
-        self._next += 1
+        seq = int(m.seq)
+        if (self._phase is not _Phase.DOWN_ITEMS or not self._next <= seq < self._asked
+                or seq in self._received):
+            return  # a duplicate, or not asked for: we re-request what we miss
+        self._received[seq] = MissionItem.from_message(m)
+        while self._next in self._received:
+            self._next += 1
         self._attempts = 0
         if self._next == self._count:
             self._finish_download(now)
         else:
-            self._request_item(now)
+            self._request_items(now)
 
     # --- steps ------------------------------------------------------------------
 
@@ -575,17 +611,24 @@ class MissionClient:
             self.config.timeout_s,
         )
 
-    def _request_item(self, now: float) -> None:
-        self._send_step(
-            msg(
-                "MISSION_REQUEST_INT",
-                target_system=self.target_system,
-                target_component=self.target_component,
-                seq=self._next,
-                mission_type=self.mission_type,
-            ),
-            now,
-            self.config.item_timeout_s,
+    def _request_items(self, now: float) -> None:
+        """Ask for the items not asked for yet in the window from `_next` on; the
+        timer (re)starts, as after any progress."""
+        end = min(self._next + self.config.readback_window, self._count)
+        while self._asked < end:
+            self._last_sent = self._request(self._asked)
+            self._out.append(self._last_sent)
+            self._asked += 1
+        self._step_timeout = self.config.item_timeout_s
+        self._timer = now + self._step_timeout
+
+    def _request(self, seq: int) -> MavMessage:
+        return msg(
+            "MISSION_REQUEST_INT",
+            target_system=self.target_system,
+            target_component=self.target_component,
+            seq=seq,
+            mission_type=self.mission_type,
         )
 
     def _send_step(self, m: MavMessage, now: float, timeout: float, reset: bool = True) -> None:
@@ -616,7 +659,7 @@ class MissionClient:
 
     def _finish_download(self, now: float) -> None:
         self._out.append(self._download_ack())
-        got = tuple(self._received)
+        got = tuple(self._received[seq] for seq in range(self._count))
         if self._operation is Operation.UPLOAD:
             err = compare_missions(self._items, got, self._verify_from, self._same)
             if err is not None:
@@ -628,7 +671,7 @@ class MissionClient:
             return
         self._done(TransferOutcome(self._operation, got))
 
-    def _retry_or_fail(self, error: MissionError, now: float) -> None:
+    def _retry_or_fail(self, error: MissionError, now: float, transient: bool = False) -> None:
         """Restart the whole transfer after a timeout or a transient NACK.
 
         Safe because a vehicle keeps its old mission until an upload completes,
@@ -639,7 +682,7 @@ class MissionClient:
         # order (a late duplicate on a jittery link, `handle_mission_request_both`);
         # a download changes nothing, so it is started again.
         reading = self._phase in (_Phase.DOWN_COUNT, _Phase.DOWN_ITEMS)
-        transient = isinstance(error, MissionTimeoutError) or (
+        transient = transient or isinstance(error, MissionTimeoutError) or (
             isinstance(error, MissionNackError) and (
                 error.result in self.config.restart_on
                 or (reading and error.result == mavlink2.MAV_MISSION_ERROR))

@@ -108,3 +108,4 @@ def test_mission_config_on_non_atomic_vehicles() -> None:
     assert mavlink2.MAV_MISSION_INVALID_SEQUENCE in ap.notices
     assert mavlink2.MAV_MISSION_INVALID_SEQUENCE not in ap.restart_on
     assert mavlink2.MAV_MISSION_OPERATION_CANCELLED in ap.restart_on
+    assert (PX4.mission_config(base).readback_window, ap.readback_window) == (1, 5)

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import random
+from typing import Any
 
 import pytest
 from hypothesis import given, settings
@@ -286,6 +287,55 @@ def test_lossy_upload_property(
     else:
         assert isinstance(out.error, (MissionTimeoutError, MissionNackError, MissionVerifyError))
         assert vehicle in (old, mission)  # never half-written
+
+
+def test_a_windowed_readback_asks_ahead_and_again_only_for_what_is_missing() -> None:
+    """With a window of 5 (ArduPilot's dialect) the readback asks for five items
+    at once and one more per item received; an item lost on the way is asked
+    for again alone, after the item timeout, and the items come back in order."""
+    lost = {2, 6}
+    down = Channel(drop=lambda i, m: m.get_type() == "MISSION_ITEM_INT" and m.seq in lost
+                   and not lost.discard(m.seq))  # each lost once
+    up = Channel()
+    c, p = MissionClient(1, config=MissionConfig(readback_window=5)), VehiclePeer()
+    mission = items(9)
+    c.upload(mission, 0.0, verify=True)
+    run(c, p, up, down)
+    out = c.poll()
+    assert out is not None and out.ok and out.verified and out.items == tuple(mission)
+    requests = [m.seq for m in up.sent if m.get_type() == "MISSION_REQUEST_INT"]
+    # 0-4 at once; each item received opens the window by one until the lost
+    # item 2 holds it at 2-6; item 6 is lost too, and the timeout asks for both.
+    assert requests[:7] == [0, 1, 2, 3, 4, 5, 6]
+    assert requests[7:9] == [2, 6]
+    assert sorted(requests) == sorted([*range(9), 2, 6])
+
+
+@pytest.mark.parametrize("window", [1, 3, 5, 200])
+def test_a_readback_never_has_more_requests_in_flight_than_its_window(window: int) -> None:
+    up, down = Channel(), Channel(rng=random.Random(window), p_drop=0.2, p_late=0.2)
+    c, p = MissionClient(1, config=MissionConfig(readback_window=window)), VehiclePeer()
+    p.mission = [it.to_message(i, 255, 190, 0) for i, it in enumerate(items(30))]
+    c.download(0.0)
+    asked: set[int] = set()
+    received: set[int] = set()
+    push, receive = up.push, c.receive
+
+    def ask(m: Any, now: float) -> None:
+        if m.get_type() == "MISSION_REQUEST_INT":
+            asked.add(m.seq)
+            assert len(asked - received) <= window
+        push(m, now)
+
+    def got(m: Any, now: float) -> None:
+        if m.get_type() == "MISSION_ITEM_INT":
+            received.add(m.seq)
+        receive(m, now)
+
+    up.push, c.receive = ask, got  # type: ignore[method-assign]
+    run(c, p, up, down, until=1e3)
+    out = c.poll()
+    assert out is not None and out.ok and out.items == tuple(items(30))
 
 
 def test_twenty_percent_loss_many_uploads_succeed() -> None:

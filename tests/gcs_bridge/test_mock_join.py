@@ -8,18 +8,22 @@ assessment recovers every fault the mock can inject, from telemetry alone.
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
+from dataclasses import replace
+from typing import Any
 
 import pytest
 from mockjoin import Join
 
 from gcs_bridge.mavlink import commands as cmd
-from gcs_bridge.mavlink.codec import mavlink2
-from gcs_bridge.mavlink.dialect import dialect_of
+from gcs_bridge.mavlink.codec import Codec, mavlink2
+from gcs_bridge.mavlink.dialect import ARDUCOPTER, dialect_of
 from gcs_bridge.mavlink.faults import Cause, FaultTable
 from gcs_bridge.mavlink.files import waypoints_to_items
-from gcs_bridge.mavlink.mission import MissionItem, MissionTimeoutError
+from gcs_bridge.mavlink.mission import MissionConfig, MissionItem, MissionTimeoutError
 from gcs_bridge.mavlink.telemetry import WatchdogConfig
 from planners.model import FaultType, Level
+from sitl_mock.core import VehicleConfig
 
 ORIGIN = (47.397742, 8.545594, 488.0)
 INJECT = 420
@@ -41,6 +45,78 @@ def test_lossy_uploads_against_mock_core_all_succeed_and_read_back() -> None:
         out = j.run_until(j.session.mission.poll)
         assert out.ok and out.verified, out.error
         assert out.items == tuple(items)
+
+
+def ardupilot_join(lose: Callable[[Any], bool] = lambda m: False, retries: int = 2,
+                   **loss: Any) -> tuple[Join, list[list[str]]]:
+    """A join with the ArduPilot core and its dialect's config, losing the first
+    vehicle message `lose` picks; also the types of what the client sent, flush
+    by flush."""
+    j = Join(VehicleConfig(1, origin=ORIGIN, autopilot="ardupilot"), **loss,
+             mission_config=replace(ARDUCOPTER.mission_config(MissionConfig()), retries=retries))
+    codec, out, sent = Codec(), j._vehicle_out, j.session.messages_to_send
+    lost: list[bytes] = []
+
+    def losing(frames: list[bytes]) -> None:
+        keep = []
+        for f in frames:
+            if not lost and lose(codec.decode(f)[0]):
+                lost.append(f)
+            else:
+                keep.append(f)
+        out(keep)
+
+    flushes: list[list[str]] = []
+
+    def recording() -> list[Any]:
+        msgs = sent()
+        flushes.append([m.get_type() for m in msgs])
+        return msgs
+
+    j._vehicle_out = losing  # type: ignore[method-assign]
+    j.session.messages_to_send = recording  # type: ignore[method-assign]
+    j.advance(1.5)
+    return j, flushes
+
+
+def test_windowed_readbacks_from_the_ardupilot_core_under_loss_all_verify() -> None:
+    """ArduPilot answers item requests in any order, so its dialect asks for
+    five at a time; under 20 % loss each way every upload still reads back."""
+    for k in range(10):
+        j, flushes = ardupilot_join(retries=5, p_drop_up=0.2, p_drop_down=0.2, seed=k)
+        items = ARDUCOPTER.mission(mission(20, k), (0, 0))
+        j.session.mission.upload(items, j.now, verify=True, verify_from=1, same=ARDUCOPTER.same)
+        out = j.run_until(j.session.mission.poll)
+        assert out.ok and out.verified, out.error
+        assert max(f.count("MISSION_REQUEST_INT") for f in flushes) == 5  # the first five
+
+
+def test_ardupilot_asking_again_in_its_own_time_is_waited_for() -> None:
+    """ArduPilot asks again for an item 1 s after the request was lost, and
+    answers the client's resent item with INVALID_SEQUENCE meanwhile: the vehicle
+    is alive, so that is no lost attempt (2 retries of 0.25 s would be spent
+    before it asks again) and the upload goes on without a restart."""
+    j, flushes = ardupilot_join(lambda m: m.get_type() == "MISSION_REQUEST" and m.seq == 3)
+    j.session.mission.upload(ARDUCOPTER.mission(mission(6), (0, 0)), j.now, verify=True,
+                             verify_from=1, same=ARDUCOPTER.same)
+    out = j.run_until(j.session.mission.poll)
+    assert out.ok and out.verified, out.error
+    assert sum(f.count("MISSION_COUNT") for f in flushes) == 1
+
+
+@pytest.mark.parametrize("verify", [True, False])
+def test_ardupilot_losing_its_final_ack(verify: bool) -> None:
+    """ArduPilot's ACCEPTED is lost; the last item sent again gets MISSION_ERROR
+    (no upload runs). A verified upload reads back and is done; else it starts
+    again. Either way it ends with the mission in place, not as refused."""
+    j, flushes = ardupilot_join(lambda m: m.get_type() == "MISSION_ACK" and m.type == 0)
+    items = ARDUCOPTER.mission(mission(4), (0, 0))
+    j.session.mission.upload(items, j.now, verify=verify, verify_from=1, same=ARDUCOPTER.same)
+    out = j.run_until(j.session.mission.poll)
+    assert out.ok and out.verified == verify, out.error
+    assert sum(f.count("MISSION_COUNT") for f in flushes) == (1 if verify else 2)
+    held = [(it.command, it.x, it.y) for it in j.core.mission.items[1:]]
+    assert held == [(it.command, it.x, it.y) for it in items[1:]]
 
 
 def test_an_upload_right_after_a_readback_whose_ack_was_lost_goes_through() -> None:
