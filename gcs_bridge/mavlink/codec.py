@@ -8,11 +8,15 @@ adapter (``link``) and tests pack and parse bytes, through :class:`Codec`.
 from __future__ import annotations
 
 import functools
+import operator
+import struct
 import sys
 from collections.abc import Callable
+from dataclasses import dataclass
 from typing import Any
 
 from pymavlink.dialects.v20 import common as mavlink2
+from pymavlink.generator import mavcrc
 
 from gcs_bridge.keys import read_key
 
@@ -89,8 +93,7 @@ class Codec:
             setup_signing(self.mav, signing_key, link_id, allow_unsigned, signing_timestamp)
 
     def encode(self, message: MavMessage) -> bytes:
-        data: bytes = message.pack(self.mav)
-        return data
+        return pack(self.mav, message)
 
     def decode(self, data: bytes) -> list[MavMessage]:
         good, dropped = decode_datagram(self.mav, data)
@@ -155,19 +158,109 @@ def decode_datagram(
     # The dialect module of this codec (mavutil picks its own): its MAVError.
     bad_frame = sys.modules[type(mav).__module__].MAVError
     mav.total_bytes_received += len(data)
+    plain = mav.signing.secret_key is None
     for frame in frames:
         if frame[2] & ~_SIGNED:  # an incompat flag this codec does not know
             dropped += 1
             continue
-        try:
-            m = mav.decode(bytearray(frame))
-        except bad_frame:  # bad checksum or length, refused signature
-            mav.total_receive_errors += 1
-            dropped += 1
-            continue
+        m = _decode_plain(type(mav).__module__, frame) if plain and not frame[2] else None
+        if m is None:
+            try:
+                m = mav.decode(bytearray(frame))
+            except bad_frame:  # bad checksum or length, refused signature
+                mav.total_receive_errors += 1
+                dropped += 1
+                continue
         mav.total_packets_received += 1
         good.append(m)
     return good, dropped
+
+
+# --- pymavlink's decode and pack, without their per-field Python loops ---------------
+#
+# On a mission transfer each message's decode and pack lie on the round trip the
+# vehicle waits for, and the bridges decode every telemetry message. pymavlink's
+# `MAVLink.decode` reorders and strips the fields in Python loops, and `_pack`
+# trims the payload's zeros byte by byte; the same steps through `struct`,
+# `operator.itemgetter` and `bytes.rstrip` build the same message objects
+# (tests/gcs_bridge/test_codec_fast.py compares both on every message type).
+# Only unsigned MAVLink 2 frames of messages without arrays take this way;
+# anything else, and every frame that fails a check, goes through pymavlink.
+
+
+@dataclass(frozen=True)
+class _Layout:
+    cls: Any
+    msg_id: int  # the class's (an instance may have a field named `id`)
+    unpacker: struct.Struct
+    crc_extra: bytes
+    order: Callable[[tuple[Any, ...]], Any]  # wire order -> constructor order
+    chars: tuple[int, ...]  # constructor positions of char fields (NUL-stripped)
+    single: bool  # one field: itemgetter returns it bare
+    fields: tuple[str, ...] | None  # wire order, for packing (None: pymavlink packs)
+
+
+@functools.cache
+def _layout(cls: Any) -> _Layout | None:
+    if sum(cls.lengths) != len(cls.lengths):  # has arrays
+        return None
+    chars = tuple(i for i, t in enumerate(cls.fieldtypes) if t == "char")
+    return _Layout(cls, cls.id, cls.unpacker, bytes([cls.crc_extra]),
+                   operator.itemgetter(*cls.orders), chars, len(cls.orders) == 1,
+                   None if chars else tuple(cls.ordered_fieldnames))
+
+
+def _decode_plain(module: str, frame: bytes) -> MavMessage | None:
+    """`MAVLink.decode` of an unsigned MAVLink 2 frame, or None for pymavlink to
+    decode (and to reject, if the frame is bad)."""
+    msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
+    cls = sys.modules[module].mavlink_map.get(msg_id)
+    lay = None if cls is None else _layout(cls)
+    if lay is None or frame[1] != len(frame) - _FRAME_OVERHEAD or _crc16 is None:
+        return None
+    crc = frame[-2] | frame[-1] << 8
+    if _crc16(lay.crc_extra, _crc16(frame[1:-2])) != crc:
+        return None
+    size = lay.unpacker.size
+    payload = frame[10:-2]
+    t = lay.unpacker.unpack(payload.ljust(size, b"\0")[:size])
+    values = [lay.order(t)] if lay.single else list(lay.order(t))
+    for i in lay.chars:
+        values[i] = values[i].rstrip(b"\0")
+    m = lay.cls(*values)
+    buf = bytearray(frame)
+    m._signed = False
+    m._msgbuf = buf
+    m._payload = buf[6:-2]  # sic: pymavlink slices from 6 whatever the header length
+    m._crc = crc
+    m._header = sys.modules[module].MAVLink_header(
+        msg_id, 0, frame[3], frame[1], frame[4], frame[5], frame[6])
+    return m
+
+
+def pack(mav: Any, m: MavMessage) -> bytes:
+    """`m.pack(mav)`: the frame with `mav`'s sequence number and ids (the caller
+    steps the sequence, as pymavlink's `MAVLink.send` does)."""
+    lay = _layout(m.__class__)
+    if lay is None or lay.fields is None or mav.signing.sign_outgoing or _crc16 is None:
+        data: bytes = m.pack(mav)
+        return data
+    payload = lay.unpacker.pack(*[getattr(m, f) for f in lay.fields]).rstrip(b"\0") or b"\0"
+    head = _HEAD.pack(MAVLINK2_MAGIC, len(payload), 0, 0, mav.seq, mav.srcSystem,
+                      mav.srcComponent, lay.msg_id & 0xFFFF, lay.msg_id >> 16)
+    crc = _crc16(lay.crc_extra, _crc16(payload, _crc16(head[1:])))
+    frame = head + payload + _CRC.pack(crc)
+    m._payload = payload
+    m._header = sys.modules[type(m).__module__].MAVLink_header(
+        lay.msg_id, 0, 0, len(payload), mav.seq, mav.srcSystem, mav.srcComponent)
+    m._msgbuf = bytearray(frame)
+    m._crc = crc
+    return frame
+
+
+_HEAD = struct.Struct("<BBBBBBBHB")
+_CRC = struct.Struct("<H")
+_crc16: Callable[..., int] | None = mavcrc.mcrf4xx  # fastcrc's, when installed
 
 
 def accepted(messages: list[MavMessage]) -> list[MavMessage]:

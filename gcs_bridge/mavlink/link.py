@@ -32,6 +32,7 @@ from gcs_bridge.mavlink.codec import (
     decode_datagram,
     mavlink2,
     msg,
+    pack,
     setup_signing,
     signing_timestamp_from_unix,
 )
@@ -220,7 +221,7 @@ class MavlinkAdapter:
         # What MAVLink.send and mavudp.write do for a udpin link: every address heard
         # from gets the frame (none yet: nowhere to send).
         mav = self.conn.mav
-        buf = m.pack(mav)
+        buf = pack(mav, m)
         mav.seq = (mav.seq + 1) % 256
         mav.total_packets_sent += 1
         mav.total_bytes_sent += len(buf)
