@@ -11,7 +11,7 @@ import functools
 import operator
 import struct
 import sys
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -198,6 +198,7 @@ class _Layout:
     chars: tuple[int, ...]  # constructor positions of char fields (NUL-stripped)
     single: bool  # one field: itemgetter returns it bare
     fields: tuple[str, ...] | None  # wire order, for packing (None: pymavlink packs)
+    wire: dict[str, int]  # field name -> position in the unpacked payload
 
 
 @functools.cache
@@ -207,7 +208,29 @@ def _layout(cls: Any) -> _Layout | None:
     chars = tuple(i for i, t in enumerate(cls.fieldtypes) if t == "char")
     return _Layout(cls, cls.id, cls.unpacker, bytes([cls.crc_extra]),
                    operator.itemgetter(*cls.orders), chars, len(cls.orders) == 1,
-                   None if chars else tuple(cls.ordered_fieldnames))
+                   None if chars else tuple(cls.ordered_fieldnames),
+                   {f: i for i, f in enumerate(cls.ordered_fieldnames)})
+
+
+def peek(frame: bytes, classes: Sequence[Any], names: Sequence[str]) -> tuple[Any, ...] | None:
+    """(source system, *the named fields) of `frame` when it is exactly one
+    unsigned MAVLink 2 frame of one of `classes` with a good checksum, else
+    None; no message is built (a reply can leave before the decode)."""
+    if len(frame) < _FRAME_OVERHEAD or frame[0] != MAVLINK2_MAGIC or frame[2] \
+            or frame[1] != len(frame) - _FRAME_OVERHEAD or _crc16 is None:
+        return None
+    msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
+    for cls in classes:
+        if cls.id == msg_id:
+            lay = _layout(cls)
+            break
+    else:
+        return None
+    if lay is None or _crc16(lay.crc_extra, _crc16(frame[1:-2])) != frame[-2] | frame[-1] << 8:
+        return None
+    size = lay.unpacker.size
+    t = lay.unpacker.unpack(frame[10:-2].ljust(size, b"\0")[:size])
+    return (frame[5], *(t[lay.wire[n]] for n in names))
 
 
 def _decode_plain(module: str, frame: bytes) -> MavMessage | None:

@@ -38,7 +38,13 @@ from gcs_bridge.mavlink.codec import (
 )
 from gcs_bridge.mavlink.commands import Command, CommandClient, CommandConfig, CommandOutcome
 from gcs_bridge.mavlink.faults import Assessment, FaultTable, assess
-from gcs_bridge.mavlink.mission import MissionClient, MissionConfig, MissionItem, TransferOutcome
+from gcs_bridge.mavlink.mission import (
+    Anticipation,
+    MissionClient,
+    MissionConfig,
+    MissionItem,
+    TransferOutcome,
+)
 from gcs_bridge.mavlink.telemetry import (
     HeartbeatWatchdog,
     Telemetry,
@@ -201,6 +207,10 @@ class MavlinkAdapter:
         self.autopilots: dict[int, int] = {}
         self.vehicle_types: dict[int, int] = {}
         self.listeners: list[Callable[[MavMessage, float], None]] = []
+        # The mission client's answer to the message it most likely gets next,
+        # packed while the vehicle works (at mav.seq): see `poll`.
+        self._ahead: tuple[Anticipation, bytes, int] | None = None
+        self.sent_ahead = 0  # answers that left before the session handled the message
 
     # --- raw I/O ---------------------------------------------------------------
 
@@ -211,30 +221,34 @@ class MavlinkAdapter:
             return None
 
     def send(self, m: MavMessage) -> None:
-        udp = self._udp
-        if udp is None or not udp.udp_server:
+        if self._udp is None or not self._udp.udp_server:
             try:
                 self.conn.mav.send(m)
             except OSError as exc:
                 log.debug("send failed on %s: %s", self.url, exc)  # udpin before first packet
             return
+        self._send_frame(pack(self.conn.mav, m))
+
+    def _send_frame(self, buf: bytes) -> None:
         # What MAVLink.send and mavudp.write do for a udpin link: every address heard
         # from gets the frame (none yet: nowhere to send).
         mav = self.conn.mav
-        buf = pack(mav, m)
         mav.seq = (mav.seq + 1) % 256
         mav.total_packets_sent += 1
         mav.total_bytes_sent += len(buf)
-        for addr in udp.clients:
+        for addr in self._udp.clients:
             try:
-                udp.port.sendto(buf, addr)
+                self._udp.port.sendto(buf, addr)
             except OSError as exc:
                 log.debug("send failed on %s: %s", self.url, exc)
 
-    def _recv(self) -> bytes:
-        """One datagram (or serial/TCP chunk), b"" when nothing is waiting."""
+    def _recv(self, wait_s: float = 0.0) -> bytes:
+        """One datagram (or serial/TCP chunk), waiting up to `wait_s` for it; b""
+        when none came."""
         udp = self._udp
         if udp is None:
+            if wait_s > 0:
+                self._wait(wait_s)
             try:
                 data = self.conn.recv(4096)
             except OSError as exc:
@@ -242,12 +256,17 @@ class MavlinkAdapter:
                 return b""
             return bytes(data) if data else b""
         try:
+            if wait_s > 0:  # blocking in recvfrom: no return to Python between
+                udp.port.settimeout(wait_s)
             data, addr = udp.port.recvfrom(65535)
-        except (BlockingIOError, InterruptedError, ConnectionRefusedError):
+        except (BlockingIOError, InterruptedError, ConnectionRefusedError, TimeoutError):
             return b""
         except OSError as exc:
             log.debug("recv failed on %s: %s", self.url, exc)
             return b""
+        finally:
+            if wait_s > 0:
+                udp.port.setblocking(False)
         if udp.udp_server:
             if addr not in udp.clients:
                 udp.clients.add(addr)
@@ -290,42 +309,84 @@ class MavlinkAdapter:
         )
         return self.session
 
-    def poll(self) -> float | None:
-        """Read, feed, run timers, send. Returns the session's next deadline.
+    def poll(self, wait_s: float = 0.0) -> float | None:
+        """Read (waiting up to `wait_s` for the first datagram), feed, run timers,
+        send. Returns the session's next deadline.
 
         The replies to each datagram leave before the next one is read: on a
-        mission transfer the vehicle waits for exactly that reply."""
-        now = self.clock()
+        mission transfer the vehicle waits for exactly that reply. The reply
+        the mission client anticipates (`MissionClient.anticipate`) is packed
+        while the vehicle works and leaves as soon as the datagram is checked
+        to be that message, before it is decoded and handled: the round trip
+        the vehicle waits for then holds little of our Python (udpin links,
+        unsigned)."""
         s = self.session
+        data = self._recv(wait_s)
+        now = self.clock()
         for _ in range(READ_BOUND):
-            data = self._recv()
             if not data:
                 break
+            early = None
+            if self._ahead is not None and self._ahead[0].matches_frame(data):
+                early = self._send_ahead(self._ahead)
             for m in self._decode(data):
                 for cb in self.listeners:
                     cb(m, now)
                 if s is not None:
                     s.receive(m, now)
             if s is not None:
-                self._flush(s)
+                self._flush(s, early)
+                self._prepare_ahead(s)
+            data = self._recv()
         if s is None:
             return None
         s.handle_timer(now)
         self._flush(s)
+        self._prepare_ahead(s)
         return s.get_timer()
 
-    def _flush(self, s: VehicleSession) -> None:
+    def _flush(self, s: VehicleSession, early: MavMessage | None = None) -> None:
         for m in s.messages_to_send():
+            if m is early:
+                early = None  # it went out already
+                continue
             self.send(m)
+        if early is not None:  # the mission client broke `anticipate`'s promise
+            log.warning("sys %d: %s went out ahead, but the session did not send it",
+                        s.target_system, early.get_type())
 
-    def _wait(self, deadline: float | None, limit: float) -> None:
-        """Sleep until the socket is readable, `deadline` (absolute) or `limit` seconds."""
-        timeout = limit if deadline is None else max(0.0, min(limit, deadline - self.clock()))
+    def _prepare_ahead(self, s: VehicleSession) -> None:
+        mav = self.conn.mav
+        a = (s.mission.anticipate() if self._udp is not None and self._udp.udp_server
+             and not mav.signing.sign_outgoing else None)
+        if a is None:
+            self._ahead = None
+        elif (self._ahead is not None and self._ahead[0].reply is a.reply
+              and self._ahead[2] == mav.seq):
+            self._ahead = (a, self._ahead[1], mav.seq)  # packed already
+        else:
+            self._ahead = (a, pack(mav, a.reply), mav.seq)
+
+    def _send_ahead(self, ahead: tuple[Anticipation, bytes, int]) -> MavMessage:
+        a, buf, seq = ahead
+        self._ahead = None
+        if self.conn.mav.seq != seq:  # something else went out since it was packed
+            buf = pack(self.conn.mav, a.reply)
+        self._send_frame(buf)
+        self.sent_ahead += 1
+        return a.reply
+
+    def _wait(self, timeout: float) -> None:
+        """Sleep until the connection is readable or `timeout` seconds passed."""
         fd = self.fileno()
         if fd is not None:
-            select.select([fd], [], [], min(timeout, 0.05))
+            select.select([fd], [], [], timeout)
         else:
             time.sleep(min(timeout, 0.005))
+
+    def _until(self, deadline: float | None, limit: float = 0.05) -> float:
+        """Seconds to wait for `deadline` (absolute), at most `limit`."""
+        return limit if deadline is None else max(0.0, min(limit, deadline - self.clock()))
 
     def wait_heartbeat(self, timeout_s: float = 10.0, system_id: int | None = None) -> int:
         """Block until an autopilot heartbeat arrives (from ``system_id`` if given);
@@ -355,8 +416,7 @@ class MavlinkAdapter:
                 if self.clock() > end:
                     who = "vehicle" if system_id is None else f"system {system_id}"
                     raise LinkError(f"no {who} heartbeat on {self.url} within {timeout_s} s")
-                self.poll()
-                self._wait(None, 0.05)
+                self.poll(self._until(None))
             return found[0]
         finally:
             self.listeners.remove(on)
@@ -364,14 +424,14 @@ class MavlinkAdapter:
     def run_until(self, done: Callable[[], T | None], timeout_s: float) -> T:
         """Blocking drive until ``done()`` returns something other than None."""
         end = self.clock() + timeout_s
+        deadline = self.poll()
         while True:
-            deadline = self.poll()
             result = done()
             if result is not None:
                 return result
             if self.clock() > end:
                 raise LinkError(f"timed out after {timeout_s} s on {self.url}")
-            self._wait(deadline, 0.05)
+            deadline = self.poll(self._until(deadline))
 
     # --- blocking conveniences (CLI, tests) ------------------------------------------
 

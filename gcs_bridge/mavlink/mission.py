@@ -46,7 +46,14 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
-from gcs_bridge.mavlink.codec import GCS_COMPONENT_ID, GCS_SYSTEM_ID, MavMessage, mavlink2, msg
+from gcs_bridge.mavlink.codec import (
+    GCS_COMPONENT_ID,
+    GCS_SYSTEM_ID,
+    MavMessage,
+    mavlink2,
+    msg,
+    peek,
+)
 
 log = logging.getLogger(__name__)
 
@@ -279,6 +286,44 @@ class TransferOutcome:
         return self.error is None
 
 
+_REQUESTS = frozenset({"MISSION_REQUEST_INT", "MISSION_REQUEST"})
+_ITEMS = frozenset({"MISSION_ITEM_INT", "MISSION_ITEM"})
+_CLASSES = {kinds: tuple(getattr(mavlink2, f"MAVLink_{k.lower()}_message") for k in sorted(kinds))
+            for kinds in (_REQUESTS, _ITEMS)}
+_PEEKED = ("seq", "target_system", "mission_type")
+
+
+@dataclass(frozen=True)
+class Anticipation:
+    """The message a transfer most likely gets next, and the client's answer.
+
+    The vehicle waits for that answer; an adapter may send `reply` as soon as a
+    message that `matches` is in, before the client handles it, and then skips
+    this very object, which the client's output begins with
+    (`MissionClient.anticipate`; tests/gcs_bridge/mavpeer.py checks that on
+    every message of the mission tests).
+    """
+
+    kinds: frozenset[str]
+    seq: int
+    reply: MavMessage
+    target_system: int
+    own_system: int
+    mission_type: int
+
+    def matches(self, m: MavMessage) -> bool:
+        return (m.get_type() in self.kinds and m.seq == self.seq
+                and m.get_srcSystem() == self.target_system
+                and getattr(m, "target_system", 0) in (0, self.own_system)
+                and getattr(m, "mission_type", self.mission_type) == self.mission_type)
+
+    def matches_frame(self, frame: bytes) -> bool:
+        """`matches` for an undecoded datagram of one unsigned MAVLink 2 frame."""
+        got = peek(frame, _CLASSES[self.kinds], _PEEKED)
+        return got is not None and (got[0], got[1], got[3]) == (
+            self.target_system, self.seq, self.mission_type) and got[2] in (0, self.own_system)
+
+
 class _Phase(enum.Enum):
     IDLE = enum.auto()
     UP_COUNT = enum.auto()  # sent MISSION_COUNT, awaiting the first request
@@ -312,7 +357,8 @@ class MissionClient:
         self._timer: float | None = None
         self._attempts = 0
         self._items: tuple[MissionItem, ...] = ()
-        self._item_msgs: dict[int, MavMessage] = {}
+        self._item_msgs: dict[int, MavMessage] = {}  # upload: built once per transfer
+        self._requests: dict[int, MavMessage] = {}  # download: the same
         self._verify = False
         self._verify_from = 0
         self._same: Callable[[MissionItem, MissionItem], bool] | None = None
@@ -326,6 +372,14 @@ class MissionClient:
         self._next = 0  # download: the first item not received yet
         self._asked = 0  # download: items below this were requested
         self._received: dict[int, MissionItem] = {}
+        # The MISSION_ACK that ends a download (the vehicle answers nothing).
+        self._download_ack = msg(
+            "MISSION_ACK",
+            target_system=target_system,
+            target_component=target_component,
+            type=mavlink2.MAV_MISSION_ACCEPTED,
+            mission_type=mission_type,
+        )
         self._operation = Operation.UPLOAD
         self._outcome: TransferOutcome | None = None
         self._accepted_at: float | None = None
@@ -410,6 +464,27 @@ class MissionClient:
     def get_timer(self) -> float | None:
         return self._timer
 
+    def anticipate(self) -> Anticipation | None:
+        """The next message of the running transfer, when the protocol's next
+        step is known, and what `receive` will answer it with first: in an
+        upload the request for the next item (its item), in a download the
+        next item (the next request, or the final ACK)."""
+        if self._phase in (_Phase.UP_COUNT, _Phase.UP_ITEMS):
+            seq = self._max_requested + 1
+            if seq >= len(self._items) or seq not in self._frontier:
+                return None
+            return self._anticipation(_REQUESTS, seq, self._item_msg(seq))
+        if self._phase is _Phase.DOWN_ITEMS and self._next + 1 not in self._received:
+            if self._next + 1 == self._count:
+                return self._anticipation(_ITEMS, self._next, self._download_ack)
+            if self._asked < self._count:  # the window moves on by one
+                return self._anticipation(_ITEMS, self._next, self._request(self._asked))
+        return None
+
+    def _anticipation(self, kinds: frozenset[str], seq: int, reply: MavMessage) -> Anticipation:
+        return Anticipation(kinds, seq, reply, self.target_system, self.own_system,
+                            self.mission_type)
+
     def poll(self) -> TransferOutcome | None:
         """The outcome of the last finished transfer, returned once."""
         out, self._outcome = self._outcome, None
@@ -484,14 +559,8 @@ class MissionClient:
         if seq == len(self._items) - 1:
             self._sent_last = True
         self._phase = _Phase.UP_ITEMS
-        item_msg = self._item_msgs.get(seq)
-        if item_msg is None:  # built once per transfer: resends reuse it
-            item_msg = self._items[seq].to_message(
-                seq, self.target_system, self.target_component, self.mission_type
-            )
-            self._item_msgs[seq] = item_msg
         self._send_step(
-            item_msg,
+            self._item_msg(seq),
             now,
             self.config.timeout_s if seq == len(self._items) - 1 else self.config.item_timeout_s,
             reset=False,
@@ -514,7 +583,7 @@ class MissionClient:
             # jittery link it could overtake the ACK and be refused again.
             log.debug("sys %d: MISSION_COUNT refused (busy?): ACK, then the count again",
                       self.target_system)
-            self._out.append(self._download_ack())
+            self._out.append(self._download_ack)
             self._timer = now + self.config.item_timeout_s  # its resend counts the attempt
             return
         if result in self.config.notices and self._phase is _Phase.UP_ITEMS:
@@ -600,6 +669,7 @@ class MissionClient:
 
     def _start_download(self, now: float) -> None:
         self._phase = _Phase.DOWN_COUNT
+        self._requests = {}
         self._send_step(
             msg(
                 "MISSION_REQUEST_LIST",
@@ -623,13 +693,24 @@ class MissionClient:
         self._timer = now + self._step_timeout
 
     def _request(self, seq: int) -> MavMessage:
-        return msg(
-            "MISSION_REQUEST_INT",
-            target_system=self.target_system,
-            target_component=self.target_component,
-            seq=seq,
-            mission_type=self.mission_type,
-        )
+        m = self._requests.get(seq)
+        if m is None:
+            m = self._requests[seq] = msg(
+                "MISSION_REQUEST_INT",
+                target_system=self.target_system,
+                target_component=self.target_component,
+                seq=seq,
+                mission_type=self.mission_type,
+            )
+        return m
+
+    def _item_msg(self, seq: int) -> MavMessage:
+        m = self._item_msgs.get(seq)
+        if m is None:
+            m = self._item_msgs[seq] = self._items[seq].to_message(
+                seq, self.target_system, self.target_component, self.mission_type
+            )
+        return m
 
     def _send_step(self, m: MavMessage, now: float, timeout: float, reset: bool = True) -> None:
         if reset:
@@ -647,18 +728,8 @@ class MissionClient:
             return
         self._done(TransferOutcome(self._operation, self._items, accepted_at=now))
 
-    def _download_ack(self) -> MavMessage:
-        """The MISSION_ACK that ends a download (the vehicle answers nothing)."""
-        return msg(
-            "MISSION_ACK",
-            target_system=self.target_system,
-            target_component=self.target_component,
-            type=mavlink2.MAV_MISSION_ACCEPTED,
-            mission_type=self.mission_type,
-        )
-
     def _finish_download(self, now: float) -> None:
-        self._out.append(self._download_ack())
+        self._out.append(self._download_ack)
         got = tuple(self._received[seq] for seq in range(self._count))
         if self._operation is Operation.UPLOAD:
             err = compare_missions(self._items, got, self._verify_from, self._same)

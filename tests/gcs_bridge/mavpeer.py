@@ -207,7 +207,14 @@ def run(
             peer.receive(m, now)
         for m in down.due(now):
             m._header.srcSystem = peer.sysid
+            ahead = client.anticipate() if hasattr(client, "anticipate") else None
             client.receive(m, now)
+            out = client.messages_to_send()  # each answer leaves at once, as from the adapter
+            if ahead is not None and ahead.matches(m):
+                # The adapter may have sent `reply` already: it must be the answer.
+                assert out and out[0] is ahead.reply, (m, out, ahead)
+            for o in out:
+                up.push(o, now)
         peer.handle_timer(now)
         client.handle_timer(now)
     raise AssertionError("virtual run did not finish")

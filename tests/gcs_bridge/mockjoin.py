@@ -70,7 +70,12 @@ class Join:
         for d in due_g:
             for m in self.codec.decode(d):
                 self.received.append(m)
+                ahead = self.session.mission.anticipate()
                 self.session.receive(m, self.now)
+                if ahead is not None and ahead.matches(m):
+                    # What an adapter may have sent already must be the answer.
+                    out = self.session.mission._out
+                    assert any(o is ahead.reply for o in out), (m, out, ahead)
         self.session.handle_timer(self.now)
         self._gcs_out()
 

@@ -57,6 +57,39 @@ def test_lossy_relay_100_uploads_of_20_items() -> None:
 
 
 @pytest.mark.timeout(120)
+@pytest.mark.parametrize("autopilot", ["px4", "ardupilot"])
+def test_the_anticipated_answers_leave_before_the_decode_and_the_mission_is_right(
+    autopilot: str, caplog: pytest.LogCaptureFixture
+) -> None:
+    """On a clean link each of the vehicle's requests (upload) and items
+    (readback) is answered from the reply packed in advance; what the vehicle
+    stores and gives back is still exactly the mission, and the session
+    never sends an answer twice or one it did not mean (no warning)."""
+    from gcs_bridge.mavlink.dialect import dialect_of
+
+    adapter = MavlinkAdapter("udpin:127.0.0.1:0")
+    proc, _ = start_mock(adapter.conn.port.getsockname()[1] - 1, [1], autopilot=autopilot,
+                         origin=ORIGIN)
+    try:
+        adapter.wait_heartbeat(30, system_id=1)
+        d = dialect_of(adapter.autopilots[1], adapter.vehicle_types[1])
+        adapter.attach(1, mission_config=d.mission_config(FAST))
+        pts = [(25.0 * i, 10.0 * (i % 4)) for i in range(20)]
+        items = d.mission(waypoints_to_items(pts, ORIGIN, 20.0, acceptance_radius_m=2.0),
+                          (int(ORIGIN[0] * 1e7), int(ORIGIN[1] * 1e7)))
+        out = adapter.upload(items, verify=True, verify_from=d.first_seq, same=d.same)
+        assert out.ok and out.verified, out.error
+        # One per request and per item read back (the last one's answer is the
+        # ACK); ArduPilot's five requests in flight leave four items unanswered.
+        expected = 2 * len(items) - (4 if d.readback_window == 5 else 0)
+        assert expected - 2 <= adapter.sent_ahead <= expected
+        assert "went out ahead" not in caplog.text
+    finally:
+        stop(proc)
+        adapter.close()
+
+
+@pytest.mark.timeout(120)
 def test_faults_and_silence_over_udp() -> None:
     adapter = MavlinkAdapter("udpin:127.0.0.1:0")
     gcs_port = adapter.conn.port.getsockname()[1]

@@ -11,7 +11,11 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from mavpeer import Channel, VehiclePeer, run
 
+from gcs_bridge.mavlink.codec import Codec, msg
 from gcs_bridge.mavlink.mission import (
+    _ITEMS,
+    _REQUESTS,
+    Anticipation,
     MissionBusyError,
     MissionClient,
     MissionConfig,
@@ -336,6 +340,33 @@ def test_a_readback_never_has_more_requests_in_flight_than_its_window(window: in
     run(c, p, up, down, until=1e3)
     out = c.poll()
     assert out is not None and out.ok and out.items == tuple(items(30))
+
+
+_KINDS = {"MISSION_REQUEST_INT": "up", "MISSION_REQUEST": "up", "MISSION_ITEM_INT": "down",
+          "MISSION_ITEM": "down", "MISSION_ACK": "up", "MISSION_COUNT": "down"}
+
+
+@settings(max_examples=400, deadline=None)
+@given(kind=st.sampled_from(sorted(_KINDS)), seq=st.integers(0, 3), src=st.sampled_from([1, 2]),
+       target=st.sampled_from([0, 255, 7]), mission_type=st.sampled_from([0, 1]),
+       flip=st.none() | st.tuples(st.integers(0, 60), st.integers(1, 255)))
+def test_an_anticipation_knows_its_message_undecoded_as_decoded(
+    kind: str, seq: int, src: int, target: int, mission_type: int, flip: tuple[int, int] | None
+) -> None:
+    """What the adapter checks on the raw datagram (`matches_frame`) is what
+    the client would find in the decoded message (`matches`)."""
+    a = MissionClient(1, own_system=255)
+    kinds = _REQUESTS if _KINDS[kind] == "up" else _ITEMS
+    ahead = Anticipation(kinds, 2, None, 1, 255, 0)
+    fields = {"target_system": target, "target_component": 190, "mission_type": mission_type}
+    if kind != "MISSION_ACK":
+        fields["count" if kind == "MISSION_COUNT" else "seq"] = seq
+    frame = bytearray(Codec(src, 1).encode(msg(kind, **fields)))
+    if flip is not None and flip[0] < len(frame):
+        frame[flip[0]] ^= flip[1]
+    decoded = Codec().decode(bytes(frame))
+    assert ahead.matches_frame(bytes(frame)) == (len(decoded) == 1 and ahead.matches(decoded[0]))
+    assert a.anticipate() is None  # no transfer, nothing anticipated
 
 
 def test_twenty_percent_loss_many_uploads_succeed() -> None:

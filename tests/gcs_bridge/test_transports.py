@@ -60,19 +60,19 @@ def test_udpout_to_the_vehicles_own_port() -> None:
 
 def test_waiting_for_a_silent_vehicle_sleeps_instead_of_spinning(monkeypatch: object) -> None:
     """wait_heartbeat with nobody there used to select() with a zero timeout
-    (it took an absolute time for a duration) and burnt a core for 10 s."""
-    import select
-
+    (it took an absolute time for a duration) and burnt a core for 10 s. Now
+    each read blocks in the socket for up to 50 ms."""
     from gcs_bridge.mavlink import link
 
     waits: list[float] = []
-    real = select.select
+    real = link.MavlinkAdapter._recv
 
-    def spy(r: list[int], w: list[int], x: list[int], timeout: float) -> object:
-        waits.append(timeout)
-        return real(r, w, x, timeout)
+    def spy(self: link.MavlinkAdapter, wait_s: float = 0.0) -> bytes:
+        if wait_s > 0:
+            waits.append(wait_s)
+        return real(self, wait_s)
 
-    monkeypatch.setattr(link.select, "select", spy)  # type: ignore[attr-defined]
+    monkeypatch.setattr(link.MavlinkAdapter, "_recv", spy)  # type: ignore[attr-defined]
     adapter = MavlinkAdapter("udpin:127.0.0.1:0")
     try:
         with pytest.raises(link.LinkError, match="no vehicle heartbeat"):
