@@ -12,6 +12,14 @@ verified upload (median, min, max) and ours / MAVSDK (< 1 means
 ours is faster). Loopback only: no loss, so this measures protocol pacing and
 per-message overhead, not retry strategy.
 
+With two CPUs or more, the vehicles run on CPUs of their own and both clients
+(and the relays) on another, as a vehicle is another computer: left to the
+scheduler, the mock often wakes on the client's CPU and then waits for
+whatever the client does after its reply went out, which measures the
+scheduler more than the clients (on a 2-CPU machine, 2026-12-23, three
+sessions of 10 repetitions on PX4: ours / MAVSDK 0.93-1.15 left to the
+scheduler, 0.95-0.97 pinned). The table says which.
+
 A second part (``lossy``) puts a relay dropping 5 % and then 20 % of datagrams
 each way between each client and its vehicle and uploads + verifies a 20-item
 mission repeatedly, both clients with their default timeouts (ours: the MAVLink
@@ -24,6 +32,7 @@ from __future__ import annotations
 
 import logging
 import multiprocessing as mp
+import os
 import statistics
 import time
 from typing import Any
@@ -76,6 +85,10 @@ def _session(base: int, n_items: int, reps: int, seed: int, lossy: float,
     ctx = mp.get_context("spawn")
     q = ctx.Queue()
     proc = ctx.Process(target=_serve, args=(base, 900.0, q, autopilot), daemon=True)
+    cpus = _cpus()
+    mask = os.sched_getaffinity(0) if cpus else None
+    if cpus:  # before MAVSDK's threads start: they inherit it
+        os.sched_setaffinity(0, cpus[0])
     relays: RelayThread | None = None
     ours_port, mavsdk_port = base + 1, base + 2
     if lossy:
@@ -90,6 +103,8 @@ def _session(base: int, n_items: int, reps: int, seed: int, lossy: float,
     try:
         gcs.add_any_connection(f"udpin://127.0.0.1:{mavsdk_port}")
         proc.start()
+        if cpus and proc.pid is not None:
+            os.sched_setaffinity(proc.pid, cpus[1])
         q.get(timeout=60)
         ours.wait_heartbeat(30, system_id=1)
         dialect = dialect_of(ours.autopilots.get(1), ours.vehicle_types.get(1))
@@ -117,6 +132,8 @@ def _session(base: int, n_items: int, reps: int, seed: int, lossy: float,
             relays.close()
         proc.kill()
         proc.join(5)
+        if mask is not None:
+            os.sched_setaffinity(0, mask)
 
     def stats(v: list[float]) -> dict[str, float] | None:
         if not v:
@@ -133,7 +150,16 @@ def _session(base: int, n_items: int, reps: int, seed: int, lossy: float,
         "mavsdk_s": sm,
         "failures": failures,
         "ratio_ours_over_mavsdk": (so["median"] / sm["median"]) if so and sm else None,
+        "cpus": None if not cpus else {"clients": sorted(cpus[0]), "vehicles": sorted(cpus[1])},
     }
+
+
+def _cpus() -> tuple[set[int], set[int]] | None:
+    """(the clients' CPU, the vehicles' CPUs), or None with fewer than two."""
+    if not hasattr(os, "sched_getaffinity"):
+        return None
+    mine = sorted(os.sched_getaffinity(0))
+    return ({mine[0]}, set(mine[1:])) if len(mine) >= 2 else None
 
 
 def _ours(adapter: MavlinkAdapter, items: list[MissionItem], dialect: Dialect) -> bool:
@@ -217,8 +243,11 @@ def format_table(result: dict[str, Any]) -> str:
             + ("-" if ratio is None else f"{ratio:.2f}")
             + " (< 1: ours faster)"
         )
+    cpus = result["loopback"].get("cpus")
     lines += [
         "",
+        ("CPUs: the clients on " + ",".join(map(str, cpus["clients"])) + ", the vehicles on "
+         + ",".join(map(str, cpus["vehicles"]))) if cpus else "CPUs: one, shared",
         'legend: ok = transfers that completed and read back identical, of those tried; median /',
         'min / max = seconds per upload with verification; drop = share of datagrams a relay',
         'drops in each direction.',
