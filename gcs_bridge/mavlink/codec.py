@@ -212,25 +212,28 @@ def _layout(cls: Any) -> _Layout | None:
                    {f: i for i, f in enumerate(cls.ordered_fieldnames)})
 
 
+def _payload(lay: _Layout, frame: bytes) -> tuple[Any, ...] | None:
+    """The fields of an unsigned MAVLink 2 frame of `lay`'s message in wire
+    order, or None when its length or checksum is wrong."""
+    if frame[1] != len(frame) - _FRAME_OVERHEAD or _crc16 is None:
+        return None
+    if _crc16(lay.crc_extra, _crc16(frame[1:-2])) != frame[-2] | frame[-1] << 8:
+        return None
+    size = lay.unpacker.size
+    t: tuple[Any, ...] = lay.unpacker.unpack(frame[10:-2].ljust(size, b"\0")[:size])
+    return t
+
+
 def peek(frame: bytes, classes: Sequence[Any], names: Sequence[str]) -> tuple[Any, ...] | None:
     """(source system, *the named fields) of `frame` when it is exactly one
     unsigned MAVLink 2 frame of one of `classes` with a good checksum, else
     None; no message is built (a reply can leave before the decode)."""
-    if len(frame) < _FRAME_OVERHEAD or frame[0] != MAVLINK2_MAGIC or frame[2] \
-            or frame[1] != len(frame) - _FRAME_OVERHEAD or _crc16 is None:
+    if len(frame) < _FRAME_OVERHEAD or frame[0] != MAVLINK2_MAGIC or frame[2]:
         return None
     msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
-    for cls in classes:
-        if cls.id == msg_id:
-            lay = _layout(cls)
-            break
-    else:
-        return None
-    if lay is None or _crc16(lay.crc_extra, _crc16(frame[1:-2])) != frame[-2] | frame[-1] << 8:
-        return None
-    size = lay.unpacker.size
-    t = lay.unpacker.unpack(frame[10:-2].ljust(size, b"\0")[:size])
-    return (frame[5], *(t[lay.wire[n]] for n in names))
+    lay = next((_layout(c) for c in classes if c.id == msg_id), None)
+    t = None if lay is None else _payload(lay, frame)
+    return None if t is None or lay is None else (frame[5], *(t[lay.wire[n]] for n in names))
 
 
 def _decode_plain(module: str, frame: bytes) -> MavMessage | None:
@@ -239,14 +242,9 @@ def _decode_plain(module: str, frame: bytes) -> MavMessage | None:
     msg_id = frame[7] | frame[8] << 8 | frame[9] << 16
     cls = sys.modules[module].mavlink_map.get(msg_id)
     lay = None if cls is None else _layout(cls)
-    if lay is None or frame[1] != len(frame) - _FRAME_OVERHEAD or _crc16 is None:
+    t = None if lay is None else _payload(lay, frame)
+    if t is None or lay is None:
         return None
-    crc = frame[-2] | frame[-1] << 8
-    if _crc16(lay.crc_extra, _crc16(frame[1:-2])) != crc:
-        return None
-    size = lay.unpacker.size
-    payload = frame[10:-2]
-    t = lay.unpacker.unpack(payload.ljust(size, b"\0")[:size])
     values = [lay.order(t)] if lay.single else list(lay.order(t))
     for i in lay.chars:
         values[i] = values[i].rstrip(b"\0")
@@ -255,7 +253,7 @@ def _decode_plain(module: str, frame: bytes) -> MavMessage | None:
     m._signed = False
     m._msgbuf = buf
     m._payload = buf[6:-2]  # sic: pymavlink slices from 6 whatever the header length
-    m._crc = crc
+    m._crc = frame[-2] | frame[-1] << 8
     m._header = sys.modules[module].MAVLink_header(
         msg_id, 0, frame[3], frame[1], frame[4], frame[5], frame[6])
     return m

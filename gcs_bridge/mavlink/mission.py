@@ -34,6 +34,13 @@ Robustness rules (why each exists):
   :class:`MissionBusyError` (PX4 answers overlapping transfers with "busy").
 - Optional readback verification: after an accepted upload, download and
   compare item by item (:class:`MissionVerifyError` names the first mismatch).
+- A download asks for `MissionConfig.readback_window` items at a time: one
+  for PX4, which aborts a download on a request out of order; several for
+  ArduPilot, which answers any (its dialect). Only the missing ones are
+  asked for again.
+- :meth:`MissionClient.anticipate` names the message a transfer most likely
+  gets next and the client's answer to it, so that an adapter can send the
+  answer the vehicle waits for before it decodes the message.
 """
 
 from __future__ import annotations
@@ -587,11 +594,11 @@ class MissionClient:
             self._timer = now + self.config.item_timeout_s  # its resend counts the attempt
             return
         if result in self.config.notices and self._phase is _Phase.UP_ITEMS:
-            log.debug("sys %d: mission ACK %d during the upload, going on", self.target_system,
-                      result)
             # The vehicle is in its upload and answered: its own timers go on
             # (ArduPilot asks again after 1 s and cancels after 8 s without an
             # item, `MissionItemProtocol::update`), so this is no lost attempt.
+            log.debug("sys %d: mission ACK %d during the upload, going on", self.target_system,
+                      result)
             self._attempts = 0
             return
         if (result in self.config.ended_after_last and self._phase is _Phase.UP_ITEMS
