@@ -11,10 +11,11 @@ Concurrency decision: **no thread**. The adapter is a poll the caller
 drives: ``poll(wait_s)`` reads every pending frame (waiting up to ``wait_s``
 for the first: in ``recvfrom`` on UDP, ``select`` else), feeds the session,
 runs due timers and sends what the session produced, then returns the next
-deadline; :meth:`run_until` is a blocking loop on it, for the command line. An asyncio program uses the adapter as a transport
-only (``receive_all``, ``send``, ``fileno`` for ``loop.add_reader``), as the
-bridge host does (`gcs_bridge.agent.host`). Everything runs in the caller's
-thread, so the cores need no locks.
+deadline; :meth:`run_until` is a blocking loop on it, for the command line.
+An asyncio program uses the adapter as a transport only (``receive_all``,
+``send``, ``fileno`` for ``loop.add_reader``), as the bridge host does
+(`gcs_bridge.agent.host`). Everything runs in the caller's thread, so the
+cores need no locks.
 """
 
 from __future__ import annotations
