@@ -47,6 +47,14 @@ def config_path(name: str) -> Path:
     return config_dir() / name
 
 
+def scenario_path(name: str) -> Path:
+    """What a user means by a scenario argument: the file if it exists as
+    given (``config/fleet_100.yaml``, ``~/x.yaml``), else that name in the
+    shipped config/ (``fleet_100.yaml``)."""
+    given = Path(name).expanduser()
+    return given if given.exists() else config_path(name)
+
+
 class ScenarioError(ValueError):
     """Invalid scenario or parameter file; str() is the one-line message."""
 

@@ -39,7 +39,7 @@ import yaml
 
 from planners.geo import geodetic_to_local
 from planners.model import Scenario
-from planners.scenario import config_path, load_scenario
+from planners.scenario import load_scenario, scenario_path
 
 # Protocol phase -> the bridge event that marks it (the runner's `disrupt`).
 PHASES = {
@@ -305,7 +305,8 @@ def run(quick: bool, seed: int, runs: int | None = None, scenario: str | None = 
     """`runs` closed loops (default 2 quick, else 10), or the one run seeded
     `replay`. With `keep`, each run's files stay under keep/<seed>/."""
     name = scenario or "paper_4_2_2.yaml"
-    path = Path(name) if Path(name).exists() else config_path(name)
+    path = scenario_path(name)
+    load_scenario(path)  # a bad name or file fails here, before any run
     seeds = [replay] if replay is not None else [
         run_seed(seed, k) for k in range(runs or (2 if quick else 10))
     ]

@@ -30,7 +30,7 @@ from typing import Any
 
 from planners.estimation import path_estimator
 from planners.pipeline import replan, scenario_estimator
-from planners.scenario import config_path, load_scenario
+from planners.scenario import load_scenario, scenario_path
 
 REPEATS = 3
 
@@ -40,7 +40,7 @@ def _one(name: str, web: bool = False) -> tuple[dict[str, Any], float]:
     the live page runs beside it with one page reading every snapshot."""
     from gcs_bridge.sitl.runner import closed_loop
 
-    sc = load_scenario(config_path(name))
+    sc = load_scenario(scenario_path(name))
     with tempfile.TemporaryDirectory() as tmp, contextlib.ExitStack() as stack:
         observer = None
         if web:
@@ -51,7 +51,7 @@ def _one(name: str, web: bool = False) -> tuple[dict[str, Any], float]:
             probe = PageProbe(page.url).start()
             stack.callback(probe.stop)
             observer = page.observer
-        report = closed_loop(config_path(name), sc.sitl, out=Path(tmp), progress=False,
+        report = closed_loop(scenario_path(name), sc.sitl, out=Path(tmp), progress=False,
                              observer=observer)
         if web:
             report["page_hz"] = probe.rate_hz
@@ -120,12 +120,14 @@ def _median(values: list[float | None]) -> float | None:
 def run(quick: bool, seed: int, load: int = 0, runs: int | None = None,
         scenarios: list[str] | None = None, web: bool = False) -> dict[str, Any]:
     """`runs` closed loops per scenario (default 1 quick, else REPEATS) with `load`
-    busy processes beside them; `scenarios` (file names in config/) replaces the
+    busy processes beside them; `scenarios` (files, or names in config/) replaces the
     default set (the paper's two cases and, unless quick, fleet_100). `web` runs
     the live page beside every loop, read by one page (gcs_bridge.web.probe)."""
     names = scenarios or (["paper_4_2_1.yaml", "paper_4_2_2.yaml"]
                           + ([] if quick else ["fleet_100.yaml"]))
     repeats = runs or (1 if quick else REPEATS)
+    for name in names:  # a bad name or file fails here, before any loop runs
+        load_scenario(scenario_path(name))
     with busy(load) as load_report:
         rows = [_row(name, repeats, web) for name in names]
     return {"seed": seed, "load": load_report, "web": web, "rows": rows}

@@ -17,6 +17,7 @@ import time
 from pathlib import Path
 
 from gcs_bridge.cli.common import count
+from planners.scenario import ScenarioError
 
 # The pure benches stand beside what they measure, in planners/bench/; the
 # ones that need sockets, processes or Zenoh in gcs_bridge/bench/.
@@ -64,7 +65,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     sitl.add_argument(
         "--scenario", action="append", default=None, metavar="NAME",
-        help="a scenario file of config/ to run instead of the default set "
+        help="a scenario file (or a file name in config/) to run instead of the default set "
         "(paper_4_2_1.yaml, paper_4_2_2.yaml and, unless --quick, fleet_100.yaml); repeatable",
     )
     sitl.add_argument(
@@ -123,6 +124,9 @@ def run(args: argparse.Namespace) -> int:
         t0 = time.perf_counter()
         try:
             res = mod.run(quick=args.quick, seed=args.seed, **opts.get(name, {}))
+        except ScenarioError as exc:
+            print(f"uav-replan bench: error: {exc}", file=sys.stderr)
+            return 2
         except ModuleNotFoundError as exc:  # an optional dependency (MAVSDK for upload)
             print(f"bench {name}: needs {exc.name}: pip install '.[bench]'", file=sys.stderr)
             if args.which != "all":

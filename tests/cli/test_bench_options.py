@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import multiprocessing as mp
 import time
+from pathlib import Path
 
 import pytest
 
@@ -52,3 +53,26 @@ def test_options_of_one_bench_elsewhere_are_one_line(
     assert main(["bench", *argv]) == 2
     err = capsys.readouterr().err
     assert err.endswith(f"applies to the {where} benchmark only\n") and err.count("\n") == 1
+
+
+@pytest.mark.parametrize("which", ["sitl", "chaos"])
+def test_a_bad_scenario_is_one_line_before_anything_runs(
+    which: str, tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    bad = tmp_path / "latin1.yaml"
+    bad.write_bytes(b"name: caf\xe9\n")
+    argv = ["--scenario", str(bad)] if which == "sitl" else [str(bad)]
+    assert main(["bench", which, *argv]) == 2
+    err = capsys.readouterr().err.splitlines()
+    assert err[-1] == f"uav-replan bench: error: {bad}: not UTF-8 text: byte 0xe9 on line 1"
+    assert mp.active_children() == []
+    assert "running ..." in err[0] and len(err) == 2  # refused before any loop
+
+
+def test_a_scenario_is_a_path_or_a_name_in_config(tmp_path: Path) -> None:
+    from planners.scenario import config_path, scenario_path
+
+    assert scenario_path("fleet_100.yaml") == config_path("fleet_100.yaml")
+    assert scenario_path(str(config_path("fleet_100.yaml"))) == config_path("fleet_100.yaml")
+    (tmp_path / "mine.yaml").write_text("x: 1\n")
+    assert scenario_path(str(tmp_path / "mine.yaml")) == tmp_path / "mine.yaml"
