@@ -14,13 +14,15 @@ tests) on one clock:
 
 Inside, every vehicle input goes through the session, then the controller,
 which hands the protocol the agent's own state once per telemetry update;
-the protocol's actions go back to the controller, its messages out to the
-mesh. Until its vehicle's link is up an agent is not in the swarm: it sends
-nothing and ignores what it hears.
+the protocol's messages go out to the mesh, and its actions to the
+controller at the next timer call, once those messages have left. Until
+its vehicle's link is up an agent is not in the swarm: it sends nothing
+and ignores what it hears.
 """
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 from gcs_bridge.agent.config import BridgeConfig
@@ -31,7 +33,7 @@ from gcs_bridge.mavlink.link import VehicleSession
 from gcs_bridge.mesh.app import Outgoing
 from gcs_bridge.mesh.core import Delivery
 from gcs_bridge.mesh.liveliness import PeerEvent
-from gcs_bridge.replan.protocol import Output, ReplanProtocol
+from gcs_bridge.replan.protocol import Action, Output, ReplanProtocol
 from planners.model import Point, Scenario
 from planners.pipeline import Estimator
 
@@ -59,6 +61,11 @@ class Agent:
         self._home: Point = home or (0.0, 0.0)
         self._send: list[Outgoing] = []
         self._events: list[Event] = []
+        # The protocol's actions wait for the host's next timer call, so that
+        # the messages produced with them (INPUTS, an ACK) leave first rather
+        # than after the path refinement (20-30 ms of PSO) and the upload start.
+        self._actions: list[Action] = []
+        self._actions_due = math.inf
 
     @property
     def position(self) -> Point:
@@ -100,6 +107,11 @@ class Agent:
         return self._flush()
 
     def on_timer(self, now: float) -> Sequence[Outgoing]:
+        if self._actions:
+            actions, self._actions, self._actions_due = self._actions, [], math.inf
+            for action in actions:
+                self.controller.allocate(action, now)
+            self._settle(None, now)
         if now >= self.session.get_timer():
             self.session.handle_timer(now)
             self._settle(None, now)
@@ -110,20 +122,21 @@ class Agent:
 
     def next_timer(self) -> float:
         t = self.protocol.next_timer()
-        s = self.session.get_timer()
+        s = min(self.session.get_timer(), self._actions_due)
         return s if t is None else min(s, t)
 
     # -- inside -------------------------------------------------------------------------
 
     def _settle(self, out: Output | None, now: float) -> None:
-        """Route outputs until both cores are quiet: actions to the controller,
-        the controller's new own state to the protocol."""
+        """Route outputs until both cores are quiet: actions queued for the
+        controller (`on_timer`), the controller's new own state to the protocol."""
         while True:
             if out is not None:
                 self._send.extend(out.send)
                 self._events.extend(out.events)
-                for action in out.actions:
-                    self.controller.allocate(action, now)
+                if out.actions:
+                    self._actions.extend(out.actions)
+                    self._actions_due = min(self._actions_due, now)
             own = self.controller.update(now)
             self._events.extend(self.controller.take_events())
             if own is None:
