@@ -78,6 +78,9 @@ class Request(_Message, frozen=True, tag="request"):
     # vehicle did not take the mission): the requester speaks for them, and
     # the subsystem allocates them with its members' own tasks.
     orphans: tuple[tuple[int, int], ...] = ()  # (task, its lost holder)
+    # The tasks its circle flies, as its beacons tell (the likely roster):
+    # members estimate them ahead, also those of UAVs they do not hear.
+    held: tuple[int, ...] = ()
 
     @property
     def orphan_tasks(self) -> tuple[int, ...]:
@@ -85,14 +88,22 @@ class Request(_Message, frozen=True, tag="request"):
 
 
 class Join(_Message, frozen=True, tag="join"):
+    """A member's state to its centre, with its estimates of the roster's
+    likely tasks when it has them: `covers` lists the tasks it considered,
+    `est` the estimates of those it would take (as ESTIMATES would carry
+    them). A roster within `covers` needs no ESTIMATES round from it."""
+
     sid: Sid
     state: MemberState
+    covers: tuple[int, ...] = ()
+    est: dict[int, Estimate] = {}
 
 
 class Roster(_Message, frozen=True, tag="roster"):
     sid: Sid
     members: tuple[int, ...]  # sorted
     tasks: tuple[int, ...]  # the members' original tasks, sorted
+    have: tuple[int, ...] = ()  # members whose join covered the tasks: they send no estimates
 
 
 class Estimates(_Message, frozen=True, tag="estimates"):

@@ -316,6 +316,7 @@ class ReplanProtocol:
         # holder -> (task, when, we are in the circle): orphan requests heard
         self._spoken: dict[int, tuple[int, float, bool]] = {}
         self._lost_seen: int | None = None  # our own lost task, already reported
+        self._judge_at = math.inf  # a fault to judge with a path estimate, at this time
         self._send: list[Outgoing] = []
         self._actions: list[Action] = []
         self._events: list[Event] = []
@@ -345,6 +346,7 @@ class ReplanProtocol:
         if self.own is None:
             return None
         t = min((due for _, due in self._handover.values()), default=self._next_beacon)
+        t = min(t, self._judge_at)
         s = self.session
         if s is None:  # orphans wait for no session of ours; one that closes requests them
             return min(self._next_beacon, t, *(at for _, at in self._orphans.values()))
@@ -357,6 +359,8 @@ class ReplanProtocol:
             return Output()
         if now >= self._next_beacon:
             self._beacon(now)
+        if now >= self._judge_at:
+            self._check_own(now)
         self._check_handovers(now)
         self._request_orphans(now)
         s = self.session
@@ -679,7 +683,9 @@ class ReplanProtocol:
         own = self._own()
         return self.neighbours.circle(own.position, own.velocity, now)
 
-    def _needs_replan(self) -> bool:
+    def _judged_cheaply(self) -> bool | None:
+        """Whether our fault leaves the task undoable, where that is known
+        without a path estimate (None: it takes one)."""
         st = self._own()
         if st.fault_type is FaultType.NF:
             return True
@@ -698,6 +704,14 @@ class ReplanProtocol:
             # this same position.
             self._asked_with = None
             return True
+        return None
+
+    def _needs_replan(self) -> bool:
+        cheap = self._judged_cheaply()
+        if cheap is not None:
+            return cheap
+        st = self._own()
+        assert st.task is not None
         est = self.estimate(self.member_state().to_uav(self.scenario.params), self.tasks[st.task])
         # Kept for this epoch's estimates: the allocation must judge the task
         # with the same estimate that made this UAV ask (a later one, from
@@ -722,6 +736,14 @@ class ReplanProtocol:
             return
         if self.session is not None and self.session.phase is not Phase.COLLECT:
             return  # a new epoch after the running session ends (`_close` looks again)
+        if self._judge_at == math.inf and self._judged_cheaply() is None:
+            # The path estimate (tens of ms) waits for the next timer call,
+            # after what the socket already holds: the vehicle sends its
+            # BATTERY_STATUS right after the HEARTBEAT that showed the fault,
+            # and a read between the two would judge on half the news.
+            self._judge_at = now
+            return
+        self._judge_at = math.inf
         self._seen = fault
         needs = self._needs_replan()
         asked = self._asked_with
@@ -740,13 +762,16 @@ class ReplanProtocol:
         orphans = self._due_orphans(now)
         self._orphan_tries.update(t for t, _ in orphans)
         self._request_no += 1
+        circle = tuple(sorted(self.circle(now)))
+        held = {self._holds[m][0] for m in circle if m in self._holds}
         self._my_request = Request(
             rid=(self.uav_id, self._request_no),
             level=st.level,
-            circle=tuple(sorted(self.circle(now))),
+            circle=circle,
             pos=wire_point(st.position),
             task=st.task,
             orphans=orphans,
+            held=tuple(sorted(t for t in held if t is not None)),
         )
         s = self._open_session(now)
         s.requests[self.uav_id] = self._my_request
@@ -774,10 +799,11 @@ class ReplanProtocol:
 
     def _heard_in(self, s: Session, r: Request) -> None:
         """Collect `r`. A request whose circle lists us will likely put its
-        task in our roster: we estimate it while the requests are collected."""
+        task in our roster, beside ours and those its circle flies: we
+        estimate them while the requests are collected."""
         s.requests[r.rid[0]] = r
         if self.uav_id in r.circle:
-            self._foresee(s, (r.task, *r.orphan_tasks))
+            self._foresee(s, (r.task, *r.orphan_tasks, self._own().task, *r.held))
 
     def _enter(self, s: Session, phase: Phase, now: float) -> None:
         """Move the session to `phase` (the table's rule), with that phase's timers."""
@@ -949,8 +975,15 @@ class ReplanProtocol:
         # The roster's likely tasks, to estimate while the joins come: the
         # requests' and the orphans first, then what the members fly.
         held = (self._holds[m][0] for m in mine.members if m in self._holds)
-        asked = (reqs[c].task for c in mine.members if c in reqs)
-        self._foresee(s, (*asked, *s.orphans, self._own().task, *held))
+        asked = [reqs[c] for c in mine.members if c in reqs]
+        told = (t for r in asked for t in r.held)  # what the requesters' circles fly
+        likely = (*(r.task for r in asked), *s.orphans, self._own().task, *held, *told)
+        self._foresee(s, likely)
+        if self.config.estimate_ahead and mine.centre != self.uav_id:
+            # A member's join carries its estimates of them (made now, what
+            # the idle window has not made yet): a roster within them needs
+            # no ESTIMATES round, two radio hops less on the critical path.
+            s.offered = tuple(sorted({t for t in likely if t in self.tasks}))
         if mine.centre == self.uav_id:
             # Expect every UAV that the same rule, on our beacon table, puts here.
             s.expected = frozenset(mine.members) - s.elsewhere - self.down
@@ -964,7 +997,8 @@ class ReplanProtocol:
 
     def _join_msg(self, s: Session) -> Outgoing:
         assert s.sid is not None
-        return _out(Join(s.sid, self._session_state(s)))
+        est = self._my_estimates(s, s.offered)
+        return _out(Join(s.sid, self._session_state(s), s.offered, est))
 
     def _on_join(self, d: Delivery, j: Join, now: float) -> None:
         s = self.session
@@ -976,6 +1010,7 @@ class ReplanProtocol:
             # making it wait a retry period to send it again.
             if self._my_request is not None and j.sid == self._my_request.rid:
                 s.early_joins[d.origin] = j.state
+                s.offers[d.origin] = (j.covers, j.est)
             return
         if s.sid is None or s.sid[0] != self.uav_id:
             return
@@ -988,6 +1023,7 @@ class ReplanProtocol:
             return
         if s.phase is Phase.GATHER:
             s.joins[d.origin] = j.state
+            s.offers[d.origin] = (j.covers, j.est)
             self._maybe_roster(s, now)
             return
         if s.roster is None:
@@ -1011,7 +1047,12 @@ class ReplanProtocol:
         members = tuple(sorted(s.joins))
         held = {st.task for st in s.joins.values() if st.task is not None}
         tasks = tuple(sorted(held | set(s.orphans)))
-        s.roster = Roster(s.sid, members, tasks)
+        # The members whose join covered every task sent their estimates with it.
+        have = tuple(m for m in members if m != self.uav_id and m in s.offers
+                     and set(tasks) <= set(s.offers[m][0]))
+        for m in have:
+            s.estimates[m] = {t: e for t, e in s.offers[m][1].items() if t in tasks}
+        s.roster = Roster(s.sid, members, tasks, have)
         self._enter(s, Phase.ESTIMATE, now)
         self._event(SubsystemFormed(at=now, centre=self.uav_id, members=members))
         s.estimates[self.uav_id] = self._my_estimates(s, tasks)
@@ -1083,7 +1124,8 @@ class ReplanProtocol:
         s.roster = r
         self._enter(s, Phase.ROSTERED, now)
         self._event(SubsystemFormed(at=now, centre=r.sid[0], members=r.members))
-        self._send.append(self._estimates_msg(s))
+        if self.uav_id not in r.have:  # else our join carried them; resent only if no INPUTS come
+            self._send.append(self._estimates_msg(s))
 
     def _led_elsewhere(self, s: Session, uavs: set[int], now: float) -> None:
         """Another centre's roster or inputs: its centre and members will not

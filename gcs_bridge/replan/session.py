@@ -71,6 +71,9 @@ class Session:
     requests: dict[int, Request] = field(default_factory=dict)  # centre -> request
     joins: dict[int, MemberState] = field(default_factory=dict)  # centre: uav -> state
     early_joins: dict[int, MemberState] = field(default_factory=dict)  # heard in COLLECT
+    # centre: what each join covered (`Join.covers`, `Join.est`)
+    offers: dict[int, tuple[tuple[int, ...], dict[int, Estimate]]] = field(default_factory=dict)
+    offered: tuple[int, ...] = ()  # member: the tasks our join covers
     elsewhere: set[int] = field(default_factory=set)  # in another centre's roster
     expected: frozenset[int] = frozenset()
     orphans: tuple[int, ...] = ()  # centre: orphan tasks this subsystem allocates

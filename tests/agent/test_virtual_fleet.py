@@ -219,7 +219,10 @@ def test_a_fault_is_judged_again_when_the_battery_tells_its_range() -> None:
     """The vehicle's MAV_STATE turns CRITICAL a message before its battery
     reports how much range is left: judged on the first message alone (the
     old range), U1's task looks reachable; the battery's word (300 m for a
-    task 900 m away, the same AF level) must make U1 ask for replanning."""
+    task 900 m away, the same AF level) must make U1 ask for replanning.
+    The judgment that needs a path estimate waits for the agent's next timer
+    call, which comes after the second datagram already in the socket: no
+    estimate is spent on the first message's half of the news."""
     sc = crash_case()
     sc = replace(sc, faults=(Fault(1, FaultType.AF, Level.MODERATE, 300.0, 6.0),))
     # The host wakes between the two datagrams: one read each.
@@ -229,9 +232,9 @@ def test_a_fault_is_judged_again_when_the_battery_tells_its_range() -> None:
     assert [e.cause for e in f.of(1, Assessed)] == ["system status", "battery"]  # type: ignore[attr-defined]
     assert f.of(1, RequestSent)
     assert flown(f)[2] == 1  # U2 takes the urgent task over
-    # Both judged on one estimate of the path to T1: the second message
-    # changed the range, not where U1 is.
-    assert len([c for c in estimates.calls if c[0] == 1 and not c[2]]) == 1
+    # No estimate of the path to T1 before the request: the battery's word
+    # came before the deferred judgment and settled it (straight line > range).
+    assert [c for c in estimates.calls if c[0] == 1 and not c[2]] == []
 
 
 class OwnEstimates:

@@ -113,6 +113,55 @@ def test_members_estimate_their_roster_while_they_wait_for_it(ahead: bool) -> No
     assert checked == 4  # U1, U4, U5, U7
 
 
+@pytest.mark.parametrize(("name", "old_style"), [("paper_4_2_1.yaml", set()),
+                                                 ("paper_4_2_2.yaml", {4})])
+def test_estimates_that_ride_on_the_join_save_a_round_and_change_nothing(
+    name: str, old_style: set[int]
+) -> None:
+    """A member's join carries its estimates of the roster's likely tasks;
+    when they cover the roster, the centre sends INPUTS without an ESTIMATES
+    round. On 4.2.2, U4 keeps to the old round (no estimates ahead): its
+    centre waits for its ESTIMATES only. The INPUTS are the ones the old
+    round gives, to the bit, and so are the allocations (the reference's);
+    the centres agree one round trip (two radio hops) earlier."""
+    sc = load_scenario(config_path(name))
+    runs: dict[bool, tuple[Fleet, list[tuple[int, str]]]] = {}
+    for ride in (True, False):
+        sent: list[tuple[int, str]] = []
+
+        def count(tx: int, _rx: int, t: Transmission, _now: float, log: list = sent) -> float:
+            log.append((t.envelope.origin, t.envelope.kind))
+            return 0.0
+
+        fleet = build_fleet(sc, fault_at=FAULT_AT, link=count,
+                            config=ProtocolConfig(estimate_ahead=ride))
+        for i in old_style if ride else ():
+            fleet.apps[i].config = replace(fleet.apps[i].config, estimate_ahead=False)
+        fleet.run(until=20.0)
+        assert finals(fleet) == dict(replan(sc).final_task)
+        assert_quiet(fleet)
+        runs[ride] = (fleet, sent)
+
+    def agreed(fleet: Fleet) -> dict[int, AllocationAgreed]:
+        return {e.sid[0]: e for i, a in fleet.apps.items() for e in a.events
+                if isinstance(e, AllocationAgreed) and e.sid[0] == i}
+
+    new, old = agreed(runs[True][0]), agreed(runs[False][0])
+    assert new.keys() == old.keys()
+    saved = 0
+    for centre, e in new.items():
+        assert e.inputs == old[centre].inputs
+        rode = not set(e.inputs.member_ids) & old_style
+        # two hops of 10 ms less where every member's join carried its estimates
+        assert e.at <= old[centre].at - (0.02 if rode else 0.0) + 1e-9
+        saved += rode
+    assert saved >= 1
+    estimating = {origin for origin, kind in runs[True][1] if kind == "estimates"}
+    members = {m for e in new.values() for m in e.inputs.member_ids if m != e.sid[0]}
+    assert estimating == members & old_style
+    assert {o for o, k in runs[False][1] if k == "estimates"} == members
+
+
 def test_table_1_subsystems_equal_the_reference() -> None:
     sc = load_scenario(config_path("paper_4_1.yaml"))
     fleet = build_fleet(sc, fault_at=FAULT_AT)
@@ -401,6 +450,8 @@ def test_a_late_join_that_brings_no_new_task_is_counted() -> None:
     fleet = build_fleet(sc, fault_at=fault_at, link=radio)
     slow = fleet.apps[3]
     slow.config = replace(slow.config, request_window_s=1.2, collect_max_s=1.5)
+    # U2's estimates come in ESTIMATES only (not with its join), which the radio holds up
+    fleet.apps[2].config = replace(fleet.apps[2].config, estimate_ahead=False)
     fleet.run(until=fault_at + 10.0)
     assert_quiet(fleet)
     centre = fleet.apps[1]
