@@ -360,7 +360,8 @@ class ReplanProtocol:
         if now >= self._next_beacon:
             self._beacon(now)
         if now >= self._judge_at:
-            self._check_own(now)
+            self._judge_at = math.inf
+            self._check_own(now, deferred=True)
         self._check_handovers(now)
         self._request_orphans(now)
         s = self.session
@@ -719,7 +720,7 @@ class ReplanProtocol:
         self._asked_with = (st.task, st.position, est, path_cost_raw(est, self.scenario))
         return est.length_m > st.range_m
 
-    def _check_own(self, now: float) -> None:
+    def _check_own(self, now: float, *, deferred: bool = False) -> None:
         """Request replanning once per fault state (type, level, cause) that
         leaves the task undoable.
 
@@ -736,14 +737,13 @@ class ReplanProtocol:
             return
         if self.session is not None and self.session.phase is not Phase.COLLECT:
             return  # a new epoch after the running session ends (`_close` looks again)
-        if self._judge_at == math.inf and self._judged_cheaply() is None:
+        if not deferred and self._judged_cheaply() is None:
             # The path estimate (tens of ms) waits for the next timer call,
             # after what the socket already holds: the vehicle sends its
             # BATTERY_STATUS right after the HEARTBEAT that showed the fault,
             # and a read between the two would judge on half the news.
             self._judge_at = now
             return
-        self._judge_at = math.inf
         self._seen = fault
         needs = self._needs_replan()
         asked = self._asked_with
@@ -1093,6 +1093,16 @@ class ReplanProtocol:
                 got = (est, path_cost_raw(est, self.scenario))
             s.paths[t] = got
         return got
+
+    def likely_paths(self) -> list[tuple[int, PathEstimate]]:
+        """The estimated paths to tasks the running session may give us
+        instead of ours (with `estimate_ahead`): what the vehicle side may
+        refine while it waits."""
+        s = self.session
+        if s is None or not self.config.estimate_ahead:
+            return []
+        own = self._own().task
+        return [(t, e) for t, (e, _) in s.paths.items() if t != own and math.isfinite(e.length_m)]
 
     def _path_of(self, s: Session, t: int | None) -> PathEstimate | None:
         """The estimate the allocation judged our new task `t` by, for the vehicle side."""

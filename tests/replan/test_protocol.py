@@ -18,8 +18,8 @@ from gcs_bridge.events import (
 )
 from gcs_bridge.mesh.core import Transmission
 from gcs_bridge.replan.agreement import allocate_inputs, digest_of
-from gcs_bridge.replan.protocol import OwnState, ProtocolConfig
-from planners.model import FaultType, PathEstimate, Point, Scenario, Task, Uav
+from gcs_bridge.replan.protocol import OwnState, ProtocolConfig, ReplanProtocol
+from planners.model import FaultType, Level, PathEstimate, Point, Scenario, Task, Uav
 from planners.pipeline import replan, scenario_estimator
 from planners.scenario import config_path, load_scenario, parse_scenario
 from tests.support.fleet import Fleet, build_fleet
@@ -486,3 +486,49 @@ def test_a_member_that_computes_another_assignment_flies_the_centres() -> None:
 def allocate_inputs_differs(sc: Scenario, odd: Scenario) -> bool:
     """The odd weights really change the 4.2.1 assignment (else the test is void)."""
     return dict(replan(odd).final_task) != dict(replan(sc).final_task)
+
+
+def _af_protocol() -> tuple[ReplanProtocol, list[int], Scenario]:
+    """U1 of 4.2.2, healthy at its position, with an estimator that counts its calls."""
+    sc = load_scenario(config_path("paper_4_2_2.yaml"))
+    inner = scenario_estimator(sc)
+    calls: list[int] = []
+
+    def estimate(uav: Uav, task: Task) -> PathEstimate:
+        calls.append(task.id)
+        return inner(uav, task)
+
+    p = ReplanProtocol(1, sc, estimate)
+    p.update(OwnState((340.0, 850.0), 1), 0.0)
+    p.on_timer(0.99)  # its beacons: the next one is due after 1 s
+    return p, calls, sc
+
+
+def test_a_fault_that_takes_a_path_estimate_is_judged_at_the_next_timer_call() -> None:
+    """T1 is 451 m away in a straight line. With 2000 m left, only a path
+    estimate can tell whether it is still in reach: that judgment waits for
+    the timer call (what the socket holds is read first). The battery's word,
+    300 m, comes before it and settles it with no estimate: U1 asks at once."""
+    p, calls, _ = _af_protocol()
+    af = OwnState((340.0, 850.0), 1, FaultType.AF, Level.MODERATE, 2000.0, cause="system status")
+    out = p.update(af, 1.0)
+    assert calls == [] and not any(isinstance(e, FaultDetected) for e in out.events)
+    assert p.next_timer() == 1.0
+    out = p.update(replace(af, range_m=300.0, cause="battery"), 1.0)
+    assert any(isinstance(e, RequestSent) for e in out.events) and calls[:1] != [1]
+    p.on_timer(1.0)  # the deferred judgment: the same fault, already judged
+    assert [c for c in calls if c == 1] == [1]  # T1 estimated once, for the session
+    assert p.next_timer() is not None and p.next_timer() > 1.0  # type: ignore[operator]
+
+
+def test_a_deferred_judgment_whose_fault_went_away_leaves_no_timer_behind() -> None:
+    p, calls, _ = _af_protocol()
+    af = OwnState((340.0, 850.0), 1, FaultType.AF, Level.MODERATE, 2000.0, cause="system status")
+    p.update(af, 1.0)
+    p.update(OwnState((340.0, 850.0), 1), 1.001)  # healthy again before the timer call
+    p.on_timer(1.002)
+    assert calls == [] and p.next_timer() > 1.002  # type: ignore[operator]
+    p.update(af, 2.0)  # the fault again: deferred, then judged by an estimate
+    out = p.on_timer(2.0)
+    assert calls == [1] and any(isinstance(e, FaultDetected) for e in out.events)
+    assert not any(isinstance(e, RequestSent) for e in out.events)  # T1 is in reach
