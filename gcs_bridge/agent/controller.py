@@ -65,7 +65,7 @@ from gcs_bridge.mavlink.mission import MissionItem, TransferOutcome
 from gcs_bridge.replan.protocol import Action, OwnState, member_of
 from planners.estimation import refine
 from planners.model import FaultType, Level, PathEstimate, Point, Scenario, distance
-from planners.paths.geometry import project_on_segment
+from planners.paths.geometry import polyline_length, project_on_segment
 from planners.pipeline import Estimator
 
 log = logging.getLogger(__name__)
@@ -224,6 +224,9 @@ class VehicleController:
         self._refused = False
         self._waiting: deque[Action] = deque()  # allocations that came while busy
         self._pending: list[MissionItem] | None = None  # to upload once the vehicle holds
+        # Paths refined ahead, while the replanning waits: (task, estimate's
+        # waypoints) -> the refined waypoints (`refine_ahead`)
+        self._refined: dict[tuple[int, tuple[Point, ...]], tuple[Point, ...]] = {}
         self._start_acked: float | None = None  # initial start acknowledged, not yet armed
         self._motion = Motion()
         self._lead_m = config.cruise_speed_mps * (scenario.params.t_d_s + scenario.params.delta_s)
@@ -432,6 +435,20 @@ class VehicleController:
 
     # -- missions ---------------------------------------------------------------------------
 
+    def refine_ahead(self, task: int, estimate: PathEstimate) -> bool:
+        """Refine, before any allocation, the path to a task this UAV may be
+        given (`ReplanProtocol.likely_paths`), so that the upload starts as
+        soon as the allocation comes: PSO takes 20-40 ms. False when nothing
+        was left to refine."""
+        key = (task, estimate.waypoints)
+        if self.own is None or len(estimate.waypoints) < 2 or key in self._refined:
+            return False
+        self._refined[key] = self._plan(task, estimate.waypoints[0], estimate)
+        return True
+
+    def wants_refining(self, task: int, estimate: PathEstimate) -> bool:
+        return len(estimate.waypoints) >= 2 and (task, estimate.waypoints) not in self._refined
+
     def _plan(
         self, task: int, start: Point, estimate: PathEstimate | None = None
     ) -> tuple[Point, ...]:
@@ -444,6 +461,11 @@ class VehicleController:
             estimate = self.estimator(me, target)
         if len(estimate.waypoints) < 2:  # an estimator that gives lengths only
             estimate = PathEstimate(distance(start, target.position), (start, target.position))
+        ahead = self._refined.get((task, estimate.waypoints))
+        if ahead is not None and polyline_length(ahead) <= me.range_m:
+            # Refined from the same start and estimate; the range it met then
+            # is checked again (the battery drains meanwhile).
+            return ahead
         return tuple(refine(self.scenario, me, target, estimate).waypoints)
 
     def _items(self, points: Sequence[Point], takeoff: bool) -> list[MissionItem]:
@@ -469,6 +491,7 @@ class VehicleController:
         initial = self.phase in (Flight.WAIT_LINK, Flight.IDLE)
         self._old = (self.task, self.path, self._last_item)
         self.task, self.path = task, path
+        self._refined.clear()  # refined for the allocation that came: spent
         # The predicted position jumps to the new path: that jump is not
         # motion, and neighbours would carry it forward for a whole window.
         self._motion = Motion()

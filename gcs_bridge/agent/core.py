@@ -34,7 +34,7 @@ from gcs_bridge.mesh.app import Outgoing
 from gcs_bridge.mesh.core import Delivery
 from gcs_bridge.mesh.liveliness import PeerEvent
 from gcs_bridge.replan.protocol import Action, Output, ReplanProtocol
-from planners.model import Point, Scenario
+from planners.model import PathEstimate, Point, Scenario
 from planners.pipeline import Estimator
 
 
@@ -66,6 +66,7 @@ class Agent:
         # than after the path refinement (20-30 ms of PSO) and the upload start.
         self._actions: list[Action] = []
         self._actions_due = math.inf
+        self._now = now  # the latest input's time
 
     @property
     def position(self) -> Point:
@@ -107,6 +108,7 @@ class Agent:
         return self._flush()
 
     def on_timer(self, now: float) -> Sequence[Outgoing]:
+        self._now = now
         if self._actions:
             actions, self._actions, self._actions_due = self._actions, [], math.inf
             for action in actions:
@@ -118,18 +120,27 @@ class Agent:
         t = self.protocol.next_timer()
         if t is not None and now >= t:
             self._settle(self.protocol.on_timer(now), now)
+        elif not self._send and (todo := self._to_refine()):
+            self.controller.refine_ahead(*todo[0])  # idle: one path refined ahead
         return self._flush()
 
     def next_timer(self) -> float:
         t = self.protocol.next_timer()
         s = min(self.session.get_timer(), self._actions_due)
+        if self._to_refine():
+            s = self._now  # idle work waiting (the protocol's own comes first)
         return s if t is None else min(s, t)
+
+    def _to_refine(self) -> list[tuple[int, PathEstimate]]:
+        return [(task, est) for task, est in self.protocol.likely_paths()
+                if self.controller.wants_refining(task, est)]
 
     # -- inside -------------------------------------------------------------------------
 
     def _settle(self, out: Output | None, now: float) -> None:
         """Route outputs until both cores are quiet: actions queued for the
         controller (`on_timer`), the controller's new own state to the protocol."""
+        self._now = now
         while True:
             if out is not None:
                 self._send.extend(out.send)

@@ -26,7 +26,7 @@ from gcs_bridge.events import (
 )
 from gcs_bridge.replan.agreement import digest_of
 from planners.division import Topology, divide
-from planners.estimation import path_estimator
+from planners.estimation import path_estimator, refine
 from planners.geo import geodetic_to_local
 from planners.model import (
     Fault,
@@ -91,6 +91,33 @@ def test_paper_4_2_2_flies_table_11_on_virtual_time() -> None:
         for e in f.of(uid, AllocationAgreed):
             digests.setdefault(e.sid[0], set()).add(digest_of(e.assignment))  # type: ignore[attr-defined]
     assert len(digests) == 3 and all(len(d) == 1 for d in digests.values())
+
+
+def test_the_new_path_is_refined_while_the_allocation_is_awaited(
+    monkeypatch: pytest.MonkeyPatch,
+) -> None:
+    """U1 (4.2.2) estimates T2 ahead, from U3's request, and refines that path
+    while it waits: the allocation's T2 is uploaded with no refinement after
+    it, and what the vehicle stores is that refinement (computed once)."""
+    import gcs_bridge.agent.controller as controller
+
+    f: VirtualFleet | None = None
+    made: list[tuple[int, int, float]] = []
+
+    def recording(scenario: Scenario, uav: Uav, task: Task, estimate: PathEstimate,
+                  options: object = None) -> PathEstimate:
+        if f is not None and f.now > 20.0:
+            made.append((uav.id, task.id, f.now))
+        return refine(scenario, uav, task, estimate)
+
+    monkeypatch.setattr(controller, "refine", recording)
+    f = VirtualFleet(load_scenario(config_path("paper_4_2_2.yaml")))
+    f.run(until=200.0)
+    assert flown(f) == TABLE_11
+    check_missions(f)
+    (agreed,) = f.of(1, AllocationAgreed)
+    u1 = [(task, at) for uav, task, at in made if uav == 1]
+    assert [task for task, _ in u1] == [2] and u1[0][1] < agreed.at  # type: ignore[attr-defined]
 
 
 def test_faults_that_strike_together_make_one_epoch_whatever_the_vehicles_phases() -> None:
