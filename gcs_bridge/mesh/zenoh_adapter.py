@@ -334,7 +334,8 @@ class AsyncMesh:
         self._session: Any = None
         self._subs: list[Any] = []
         self._poller: asyncio.Task[None] | None = None
-        self._inbox: list[bytes] = []  # frames from the Zenoh thread, in order
+        # frames from the Zenoh thread, in order, with the loop time they came
+        self._inbox: list[tuple[float, bytes]] = []
         self._inbox_lock = threading.Lock()
         self._drain_armed = False
         self._congestion: Any = None
@@ -500,30 +501,37 @@ class AsyncMesh:
         for d in step.deliveries:
             agent._deliver(d)
 
-    def _schedule(self, data: bytes, skip: MeshAgent | None = None) -> None:
-        """Every local agent (but `skip`) hears `data` after its radio's delay.
+    def _schedule(
+        self, data: bytes, skip: MeshAgent | None = None, came: float | None = None
+    ) -> None:
+        """Every local agent (but `skip`) hears `data` after its radio's delay,
+        counted from when the frame `came` (loop time; default now): a loop
+        busy when it came (a path estimate) must not add its wait to the air's.
 
         One loop callback per frame and delay, not per agent: with dozens of
         agents in a session, a timer per agent and frame made the event loop's
         heap the bridge's hottest code.
         """
-        assert self._loop is not None
+        loop = self._loop
+        assert loop is not None
+        now = loop.time()
         groups: dict[float, list[MeshAgent]] = {}
         for agent in self.agents.values():
             if agent is not skip:
                 groups.setdefault(agent.core.radio.delay(), []).append(agent)
         for delay, agents in groups.items():
-            if delay > 0:
-                self._loop.call_later(delay, _hear_all, agents, data)
+            due = (now if came is None else came) + delay
+            if due > now:
+                loop.call_at(due, _hear_all, agents, data)
             else:
-                self._loop.call_soon(_hear_all, agents, data)
+                loop.call_soon(_hear_all, agents, data)
 
     def _drain(self) -> None:
         with self._inbox_lock:
             frames, self._inbox = self._inbox, []
             self._drain_armed = False
-        for data in frames:
-            self._schedule(data)
+        for came, data in frames:
+            self._schedule(data, came=came)
 
     def _token_change(self, key: str, present: bool) -> None:
         # <alive prefix>/<id>, and <alive prefix>/<id>/leaving once it stops
@@ -560,10 +568,12 @@ class AsyncMesh:
 
     def _on_sample(self, sample: Any) -> None:
         data = sample.payload.to_bytes()
+        loop = self._loop
+        came = time.monotonic() if loop is None else loop.time()  # a clock read: thread-safe
         # Batch: wake the loop once per burst, not once per frame (each wake-up
         # is a self-pipe write and a GIL hand-off).
         with self._inbox_lock:
-            self._inbox.append(data)
+            self._inbox.append((came, data))
             if self._drain_armed:
                 return
             self._drain_armed = True

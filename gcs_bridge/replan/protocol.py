@@ -1096,13 +1096,14 @@ class ReplanProtocol:
 
     def likely_paths(self) -> list[tuple[int, PathEstimate]]:
         """The estimated paths to tasks the running session may give us
-        instead of ours (with `estimate_ahead`): what the vehicle side may
-        refine while it waits."""
+        instead of ours (with `estimate_ahead`), those within our range:
+        what the vehicle side may refine while it waits."""
         s = self.session
         if s is None or not self.config.estimate_ahead:
             return []
-        own = self._own().task
-        return [(t, e) for t, (e, _) in s.paths.items() if t != own and math.isfinite(e.length_m)]
+        own = self._own()
+        return [(t, e) for t, (e, _) in s.paths.items()
+                if t != own.task and e.length_m <= own.range_m]
 
     def _path_of(self, s: Session, t: int | None) -> PathEstimate | None:
         """The estimate the allocation judged our new task `t` by, for the vehicle side."""
