@@ -43,7 +43,7 @@ import re
 import threading
 import time
 from collections.abc import Callable, Mapping, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import zenoh
@@ -293,10 +293,17 @@ class MeshAgent:
     async def recv(self) -> Delivery:
         return await self.deliveries.get()
 
-    def _hear(self, data: bytes) -> None:
+    def _hear(self, data: bytes, late: float = 0.0) -> None:
+        """Hear `data`, which was due `late` seconds ago (a busy loop): its
+        deliveries say when it was heard, so that windows opened by it count
+        from then."""
         if self.closed:
             return
-        self._mesh._apply(self, self.core.receive(data, self._mesh.clock()))
+        step = self.core.receive(data, self._mesh.clock())
+        if late > 0.0 and step.deliveries:
+            step = replace(step, deliveries=tuple(
+                replace(d, received_at=d.received_at - late) for d in step.deliveries))
+        self._mesh._apply(self, step)
 
     def _peer_events(self, events: list[PeerEvent]) -> None:
         for ev in events:
@@ -306,9 +313,10 @@ class MeshAgent:
                 self.peer_events.put_nowait(ev)
 
 
-def _hear_all(agents: list[MeshAgent], data: bytes) -> None:
+def _hear_all(agents: list[MeshAgent], data: bytes, due: float, loop: Any) -> None:
+    late = max(0.0, loop.time() - due)
     for agent in agents:
-        agent._hear(data)
+        agent._hear(data, late)
 
 
 class AsyncMesh:
@@ -522,9 +530,9 @@ class AsyncMesh:
         for delay, agents in groups.items():
             due = (now if came is None else came) + delay
             if due > now:
-                loop.call_at(due, _hear_all, agents, data)
+                loop.call_at(due, _hear_all, agents, data, due, loop)
             else:
-                loop.call_soon(_hear_all, agents, data)
+                loop.call_soon(_hear_all, agents, data, due, loop)
 
     def _drain(self) -> None:
         with self._inbox_lock:

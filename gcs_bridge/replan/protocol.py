@@ -851,9 +851,12 @@ class ReplanProtocol:
             known = s.requests.get(r.rid[0]) if s is not None else None
             if known is not None and known.rid == r.rid:
                 return  # a copy of one we have
-            s = self._open_session(now)
+            # The windows count from when the request was heard, which is
+            # earlier than now when our loop was busy (a path estimate).
+            heard = min(now, d.received_at)
+            s = self._open_session(heard)
             self._heard_in(s, r)
-            self._extend_collection(s, now)
+            self._extend_collection(s, heard)
         elif not r.again and all(q.rid != r.rid for q in s.requests.values()):
             self.pending[r.rid[0]] = r  # a new fault while busy: the next epoch
 
@@ -1095,15 +1098,20 @@ class ReplanProtocol:
         return got
 
     def likely_paths(self) -> list[tuple[int, PathEstimate]]:
-        """The estimated paths to tasks the running session may give us
-        instead of ours (with `estimate_ahead`), those within our range:
-        what the vehicle side may refine while it waits."""
+        """The estimated paths to the tasks the running session most likely
+        gives us instead of ours (with `estimate_ahead`): those asked for by
+        requests whose circle lists us, estimated already and within our
+        range. What the vehicle side may refine while it waits; not the
+        members' tasks too: each refinement holds this agent's loop 20-40 ms,
+        and a swap of kept tasks is rare."""
         s = self.session
         if s is None or not self.config.estimate_ahead:
             return []
         own = self._own()
-        return [(t, e) for t, (e, _) in s.paths.items()
-                if t != own.task and e.length_m <= own.range_m]
+        asked = {t for r in s.requests.values() if self.uav_id in r.circle
+                 for t in (r.task, *r.orphan_tasks)}
+        return [(t, s.paths[t][0]) for t in sorted(t for t in asked if t in s.paths)
+                if t != own.task and s.paths[t][0].length_m <= own.range_m]
 
     def _path_of(self, s: Session, t: int | None) -> PathEstimate | None:
         """The estimate the allocation judged our new task `t` by, for the vehicle side."""

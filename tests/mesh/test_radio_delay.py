@@ -7,6 +7,8 @@ from collections.abc import Callable
 from types import SimpleNamespace
 from typing import Any
 
+import pytest
+
 from gcs_bridge.mesh.core import MeshConfig
 from gcs_bridge.mesh.radio import DelayedRadio
 from gcs_bridge.mesh.zenoh_adapter import AsyncMesh, ZenohSettings
@@ -65,3 +67,16 @@ def test_a_frame_sent_here_is_heard_a_delay_from_now() -> None:
     loop = StubLoop(50.0)
     _mesh(loop)._schedule(b"frame")
     assert loop.calls == [("at", 50.01)]
+
+
+def test_a_frame_heard_late_says_how_late() -> None:
+    """A busy loop runs the hearing after the frame was due: the agent is told
+    by how much, and its deliveries carry the time it was due."""
+    from gcs_bridge.mesh.zenoh_adapter import _hear_all
+
+    heard: list[tuple[bytes, float]] = []
+    agent = SimpleNamespace(_hear=lambda data, late: heard.append((data, late)))
+    _hear_all([agent], b"frame", 100.01, StubLoop(100.035))  # type: ignore[list-item]
+    _hear_all([agent], b"frame", 100.05, StubLoop(100.04))  # type: ignore[list-item]
+    assert heard[0][0] == b"frame" and heard[0][1] == pytest.approx(0.025)
+    assert heard[1] == (b"frame", 0.0)

@@ -532,3 +532,21 @@ def test_a_deferred_judgment_whose_fault_went_away_leaves_no_timer_behind() -> N
     out = p.on_timer(2.0)
     assert calls == [1] and any(isinstance(e, FaultDetected) for e in out.events)
     assert not any(isinstance(e, RequestSent) for e in out.events)  # T1 is in reach
+
+
+def test_a_request_heard_while_the_loop_was_busy_collects_from_when_it_was_heard() -> None:
+    """The mesh says when a frame was heard (`Delivery.received_at`); an agent
+    whose loop was held 30 ms (its own fault's path estimate) handles U3's
+    request late, but its collection ends a window after hearing it, as the
+    others' do, not 30 ms after theirs."""
+    from gcs_bridge.mesh.core import Delivery
+    from gcs_bridge.mesh.envelope import Envelope
+    from gcs_bridge.replan.messages import Request, encode
+
+    p, _, _ = _af_protocol()
+    req = Request((3, 1), Level.SERIOUS, (1, 3, 4), (560.0, 1260.0), 2)
+    env = Envelope("s", 3, 1, 1, 1.0, "request", encode(req), 0, 3, (560.0, 1260.0))
+    p.on_delivery(Delivery(env, 1.0), 1.03)
+    s = p.session
+    assert s is not None and s.opened_at == 1.0
+    assert s.deadline == 1.0 + p.config.request_window_s  # a scripted state's period is 0
