@@ -435,19 +435,17 @@ class VehicleController:
 
     # -- missions ---------------------------------------------------------------------------
 
-    def refine_ahead(self, task: int, estimate: PathEstimate) -> bool:
+    def refine_ahead(self, task: int, estimate: PathEstimate) -> None:
         """Refine, before any allocation, the path to a task this UAV may be
         given (`ReplanProtocol.likely_paths`), so that the upload starts as
-        soon as the allocation comes: PSO takes 20-40 ms. False when nothing
-        was left to refine."""
-        key = (task, estimate.waypoints)
-        if self.own is None or len(estimate.waypoints) < 2 or key in self._refined:
-            return False
-        self._refined[key] = self._plan(task, estimate.waypoints[0], estimate)
-        return True
+        soon as the allocation comes: PSO takes 20-40 ms."""
+        if self.wants_refining(task, estimate):
+            self._refined[(task, estimate.waypoints)] = self._plan(
+                task, estimate.waypoints[0], estimate)
 
     def wants_refining(self, task: int, estimate: PathEstimate) -> bool:
-        return len(estimate.waypoints) >= 2 and (task, estimate.waypoints) not in self._refined
+        return (self.own is not None and len(estimate.waypoints) >= 2
+                and (task, estimate.waypoints) not in self._refined)
 
     def _plan(
         self, task: int, start: Point, estimate: PathEstimate | None = None

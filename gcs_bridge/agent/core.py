@@ -63,7 +63,7 @@ class Agent:
         self._events: list[Event] = []
         # The protocol's actions wait for the host's next timer call, so that
         # the messages produced with them (INPUTS, an ACK) leave first rather
-        # than after the path refinement (20-30 ms of PSO) and the upload start.
+        # than after the path refinement (20-40 ms of PSO) and the upload start.
         self._actions: list[Action] = []
         self._actions_due = math.inf
         self._now = now  # the latest input's time

@@ -26,13 +26,15 @@ How agreement is reached (no central computer, no global view):
    joined: a member that missed it (one lost reception, when the centre is
    its only path) still joins within the window.
 3. JOIN (relayed once, resent until answered): a member sends its state to
-   its centre; absorbed centres join too.
+   its centre, and (`estimate_ahead`) its estimates of the roster's likely
+   tasks; absorbed centres join too.
 4. ROSTER (centre, resent): the members and their original tasks. The centre
    waits until every UAV it expects has joined or `join_window_s` ends; it
    keeps joins heard before it divided, and stops waiting for a UAV that is
    down or listed in another centre's roster or inputs.
 5. ESTIMATES (each member, computed in parallel, resent): its path length and
-   cost (9) from its evaluation position to each task of the roster.
+   cost (9) from its evaluation position to each task of the roster; not
+   sent by the members the roster names in `have`, whose join covered it.
 6. INPUTS (centre, resent until acknowledged): every member's state and
    estimates, in one message. Every member then computes the same
    deterministic allocation (`planners.pipeline.build_problem` + `allocate`,
