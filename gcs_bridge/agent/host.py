@@ -22,7 +22,7 @@ import contextlib
 import logging
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -150,8 +150,6 @@ async def run_bridges(
     agent) whenever the session's links change.
     """
     clock = AgentClock()
-    if len(specs) > 1:  # the agents share this process's CPU: none is idle
-        config = replace(config, protocol=replace(config.protocol, estimate_ahead=False))
     estimate = path_estimator(scenario, config.estimator)
     if scenario.params.allocator == "optimal":
         warm_up()  # every agent solves the same MILP at once after a fault

@@ -202,10 +202,10 @@ class ProtocolConfig:
     # again. At most `orphan_tries` epochs are started for one task.
     handover_s: float = 6.0
     orphan_tries: int = 3
-    # Estimate the tasks a roster will likely list while waiting for it. It
-    # spends idle CPU on latency: a bridge process that hosts many agents has
-    # none while they all replan (fleet_100, 25 agents a process: last ACK
-    # 1.23 s median with it, 1.07 s without), so its host turns it off.
+    # Estimate the tasks a roster will likely list while waiting for it (and
+    # refine the likely new paths): it spends the CPU the collection wait
+    # leaves idle on latency, also in a host of many agents (fleet_100, 25
+    # agents a process: last ACK 574 ms median with it, 689 without).
     estimate_ahead: bool = True
 
     def scaled(self, k: float) -> ProtocolConfig:

@@ -79,8 +79,8 @@ def test_members_estimate_their_roster_while_they_wait_for_it(ahead: bool) -> No
     requests are collected, and the rest of its subsystem's tasks once it
     has divided; by the time the roster comes, every estimate it sends is
     made, and all of them from the one position its state tells. Without
-    `estimate_ahead` (a host of many agents) it estimates when the roster
-    comes. The allocation is the reference's either way."""
+    `estimate_ahead` it estimates when the roster comes. The allocation is
+    the reference's either way."""
     sc = load_scenario(config_path("paper_4_2_2.yaml"))
     inner = scenario_estimator(sc)
     calls: dict[int, list[tuple[int, float, Point | None]]] = {}
