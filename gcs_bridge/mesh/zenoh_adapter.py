@@ -519,6 +519,13 @@ class AsyncMesh:
         One loop callback per frame and delay, not per agent: with dozens of
         agents in a session, a timer per agent and frame made the event loop's
         heap the bridge's hottest code.
+
+        A frame that came and is due already (the loop was busy) is heard at
+        once, in the drain's callback: the timers that fell due meanwhile
+        (a request window's end) run after it in the same loop iteration, and
+        a callback queued now would run after them. Whether it was heard in
+        time is the agent's to judge, from its `received_at`. A frame sent
+        here is heard from a later callback, never inside `send`.
         """
         loop = self._loop
         assert loop is not None
@@ -531,6 +538,8 @@ class AsyncMesh:
             due = (now if came is None else came) + delay
             if due > now:
                 loop.call_at(due, _hear_all, agents, data, due, loop)
+            elif came is not None:
+                _hear_all(agents, data, due, loop)
             else:
                 loop.call_soon(_hear_all, agents, data, due, loop)
 

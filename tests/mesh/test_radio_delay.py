@@ -3,6 +3,9 @@ time in the air does, not from when a busy event loop gets to it."""
 
 from __future__ import annotations
 
+import asyncio
+import threading
+import time
 from collections.abc import Callable
 from types import SimpleNamespace
 from typing import Any
@@ -40,7 +43,10 @@ class StubLoop:
 def _mesh(loop: StubLoop) -> AsyncMesh:
     mesh = AsyncMesh(MeshConfig(swarm="s", key=bytes(32)), ZenohSettings())
     mesh._loop = loop  # type: ignore[assignment]
-    mesh.agents = {1: SimpleNamespace(core=SimpleNamespace(radio=DelayedRadio(0.01)))}  # type: ignore[dict-item]
+    heard: list[tuple[bytes, float]] = []
+    agent = SimpleNamespace(core=SimpleNamespace(radio=DelayedRadio(0.01)), heard=heard,
+                            _hear=lambda data, late: heard.append((data, late)))
+    mesh.agents = {1: agent}  # type: ignore[dict-item]
     return mesh
 
 
@@ -55,12 +61,59 @@ def test_a_frame_is_heard_its_delay_after_it_came() -> None:
 
 
 def test_a_frame_that_waited_out_its_delay_in_a_busy_loop_is_heard_at_once() -> None:
+    """In the drain's own callback, saying how late: a callback queued for it
+    would run after the timers that fell due while the loop was busy."""
     loop = StubLoop(100.0)
     mesh = _mesh(loop)
     mesh._inbox = [(100.0, b"frame")]
     loop.now = 100.025  # a 25 ms path estimate held the loop
     mesh._drain()
-    assert loop.calls == [("soon", 100.025)]
+    assert loop.calls == []
+    heard = mesh.agents[1].heard  # type: ignore[attr-defined]
+    assert len(heard) == 1 and heard[0][0] == b"frame"
+    assert heard[0][1] == pytest.approx(0.015)  # due 10 ms after it came
+
+
+def test_a_frame_that_came_before_a_window_ended_is_heard_before_it_however_busy_the_loop() -> None:
+    """A real event loop held 60 ms by a callback (a path estimate); a frame
+    comes in Zenoh's thread at 5 ms, due at 15 ms; a window ends at 30 ms.
+    The frame is heard first, saying it was due 15 ms after the start (it
+    used to be heard after the window had closed)."""
+    order: list[tuple[str, float]] = []
+
+    async def main() -> None:
+        loop = asyncio.get_running_loop()
+        mesh = AsyncMesh(MeshConfig(swarm="s", key=bytes(32)), ZenohSettings())
+        mesh._loop = loop
+        start = loop.time()
+
+        def hear(data: bytes, late: float) -> None:
+            order.append(("heard", loop.time() - late - start))
+
+        agent = SimpleNamespace(core=SimpleNamespace(radio=DelayedRadio(0.01)), _hear=hear)
+        mesh.agents = {1: agent}  # type: ignore[dict-item]
+        loop.call_at(start + 0.03, lambda: order.append(("window ends", loop.time() - start)))
+        sample = SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: b"request"))
+        came = threading.Event()
+
+        def zenoh_thread() -> None:
+            time.sleep(0.005)
+            mesh._on_sample(sample)
+            came.set()
+
+        def busy() -> None:
+            time.sleep(0.06)
+            assert came.is_set()
+
+        thread = threading.Thread(target=zenoh_thread)
+        thread.start()
+        loop.call_soon(busy)
+        await asyncio.sleep(0.1)
+        thread.join()
+
+    asyncio.run(main())
+    assert [name for name, _ in order] == ["heard", "window ends"]
+    assert 0.015 <= order[0][1] < 0.03
 
 
 def test_a_frame_sent_here_is_heard_a_delay_from_now() -> None:
