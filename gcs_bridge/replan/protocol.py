@@ -848,14 +848,20 @@ class ReplanProtocol:
             log.warning("U%d: request %s names a task not in the scenario", self.uav_id, r.rid)
             return
         self._heard_orphans(r, now)
+        # The windows count from when the request was heard, which is earlier
+        # than now when our loop was busy (a path estimate).
+        heard = min(now, d.received_at)
         s = self.session
+        if s is not None and s.phase is Phase.COLLECT and heard > s.deadline:
+            # Our collection ended before this request was heard, but the busy
+            # loop had not yet closed it: close it first, as an idle agent
+            # would have, so that the request counts after it, as there.
+            self._deadline(s, now)
+            s = self.session
         if s is None or s.phase is Phase.COLLECT:
             known = s.requests.get(r.rid[0]) if s is not None else None
             if known is not None and known.rid == r.rid:
                 return  # a copy of one we have
-            # The windows count from when the request was heard, which is
-            # earlier than now when our loop was busy (a path estimate).
-            heard = min(now, d.received_at)
             s = self._open_session(heard)
             self._heard_in(s, r)
             self._extend_collection(s, heard)

@@ -550,3 +550,33 @@ def test_a_request_heard_while_the_loop_was_busy_collects_from_when_it_was_heard
     s = p.session
     assert s is not None and s.opened_at == 1.0
     assert s.deadline == 1.0 + p.config.request_window_s  # a scripted state's period is 0
+
+
+def test_a_request_heard_after_the_collection_ended_counts_after_it_however_busy_the_loop() -> None:
+    """U3's request opens U1's collection (60 ms); U2's is heard 80 ms later.
+    An idle agent has divided by then, on U3's alone, and keeps U2's for the
+    next epoch. One whose loop was held past the end (the timer not yet
+    called when U2's request is handed over) does the same, not a division
+    on both."""
+    from gcs_bridge.mesh.core import Delivery
+    from gcs_bridge.mesh.envelope import Envelope
+    from gcs_bridge.replan.messages import Request, encode
+
+    def delivery(req: Request, at: float) -> Delivery:
+        origin = req.rid[0]
+        env = Envelope("s", origin, 1, 1, at, "request", encode(req), 0, origin, req.pos)
+        return Delivery(env, at)
+
+    u3 = Request((3, 1), Level.SERIOUS, (1, 3, 4), (560.0, 1260.0), 2)
+    u2 = Request((2, 1), Level.SERIOUS, (1, 2), (300.0, 700.0), 4)
+    runs = []
+    for busy in (False, True):
+        p, _, _ = _af_protocol()
+        events = list(p.on_delivery(delivery(u3, 1.0), 1.0).events)
+        if not busy:
+            events += p.on_timer(1.07).events
+        events += p.on_delivery(delivery(u2, 1.08), 1.1).events
+        chosen = [e.heard for e in events if isinstance(e, SubsystemChosen)]
+        runs.append((chosen, sorted(p.pending)))
+    assert runs[0] == ([(3,)], [2])
+    assert runs[1] == runs[0]
