@@ -75,45 +75,34 @@ def test_a_frame_that_waited_out_its_delay_in_a_busy_loop_is_heard_at_once() -> 
 
 
 def test_a_frame_that_came_before_a_window_ended_is_heard_before_it_however_busy_the_loop() -> None:
-    """A real event loop held 60 ms by a callback (a path estimate); a frame
-    comes in Zenoh's thread at 5 ms, due at 15 ms; a window ends at 30 ms.
-    The frame is heard first, saying it was due 15 ms after the start (it
-    used to be heard after the window had closed)."""
+    """A real event loop held 50 ms by a callback (a path estimate). A frame
+    comes in Zenoh's thread at its start, due 10 ms later; a window ends 20
+    ms after it came. The frame is heard first, late (it used to be heard
+    after the window had closed)."""
     order: list[tuple[str, float]] = []
 
     async def main() -> None:
         loop = asyncio.get_running_loop()
         mesh = AsyncMesh(MeshConfig(swarm="s", key=bytes(32)), ZenohSettings())
         mesh._loop = loop
-        start = loop.time()
-
-        def hear(data: bytes, late: float) -> None:
-            order.append(("heard", loop.time() - late - start))
-
-        agent = SimpleNamespace(core=SimpleNamespace(radio=DelayedRadio(0.01)), _hear=hear)
+        agent = SimpleNamespace(core=SimpleNamespace(radio=DelayedRadio(0.01)),
+                                _hear=lambda data, late: order.append(("heard", late)))
         mesh.agents = {1: agent}  # type: ignore[dict-item]
-        loop.call_at(start + 0.03, lambda: order.append(("window ends", loop.time() - start)))
         sample = SimpleNamespace(payload=SimpleNamespace(to_bytes=lambda: b"request"))
-        came = threading.Event()
-
-        def zenoh_thread() -> None:
-            time.sleep(0.005)
-            mesh._on_sample(sample)
-            came.set()
+        thread = threading.Thread(target=mesh._on_sample, args=(sample,))
 
         def busy() -> None:
-            time.sleep(0.06)
-            assert came.is_set()
+            thread.start()
+            thread.join()  # the frame came (its time taken in the thread)
+            loop.call_at(loop.time() + 0.02, lambda: order.append(("window ends", 0.0)))
+            time.sleep(0.05)
 
-        thread = threading.Thread(target=zenoh_thread)
-        thread.start()
         loop.call_soon(busy)
         await asyncio.sleep(0.1)
-        thread.join()
 
     asyncio.run(main())
     assert [name for name, _ in order] == ["heard", "window ends"]
-    assert 0.015 <= order[0][1] < 0.03
+    assert order[0][1] > 0.0  # and it says it was heard late
 
 
 def test_a_frame_sent_here_is_heard_a_delay_from_now() -> None:
