@@ -7,7 +7,7 @@ import random
 from typing import Any
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from mavpeer import Channel, VehiclePeer, run
 
@@ -263,6 +263,8 @@ def assert_protocol_order(sent: list[object], requested: set[int]) -> None:
     p_late=st.floats(0.0, 0.3),
     verify=st.booleans(),
 )
+# Found by a CI run: the upload is accepted and every readback try of item 1 is lost.
+@example(seed=18, n=18, p_drop=0.28125, p_dup=0.03125, p_late=0.28125, verify=True)
 def test_lossy_upload_property(
     seed: int, n: int, p_drop: float, p_dup: float, p_late: float, verify: bool
 ) -> None:
@@ -287,7 +289,11 @@ def test_lossy_upload_property(
     assert_protocol_order(up.sent, set(p.requests_sent))
     if out.ok:
         assert vehicle == mission
-        assert out.verified == verify
+        if out.unverified is None:
+            assert out.verified == verify
+        else:  # accepted, so in force, but the readback asked for gave up under this loss
+            assert verify and not out.verified and out.accepted_at is not None
+            assert isinstance(out.unverified, (MissionTimeoutError, MissionNackError))
     else:
         assert isinstance(out.error, (MissionTimeoutError, MissionNackError, MissionVerifyError))
         assert vehicle in (old, mission)  # never half-written
