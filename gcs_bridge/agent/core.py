@@ -22,7 +22,6 @@ and ignores what it hears.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Sequence
 
 from gcs_bridge.agent.config import BridgeConfig
@@ -65,7 +64,6 @@ class Agent:
         # the messages produced with them (INPUTS, an ACK) leave first rather
         # than after the path refinement (20-40 ms of PSO) and the upload start.
         self._actions: list[Action] = []
-        self._actions_due = math.inf
         self._now = now  # the latest input's time
 
     @property
@@ -110,7 +108,7 @@ class Agent:
     def on_timer(self, now: float) -> Sequence[Outgoing]:
         self._now = now
         if self._actions:
-            actions, self._actions, self._actions_due = self._actions, [], math.inf
+            actions, self._actions = self._actions, []
             for action in actions:
                 self.controller.allocate(action, now)
             self._settle(None, now)
@@ -126,9 +124,9 @@ class Agent:
 
     def next_timer(self) -> float:
         t = self.protocol.next_timer()
-        s = min(self.session.get_timer(), self._actions_due)
-        if self._to_refine():
-            s = self._now  # idle work waiting (the protocol's own comes first)
+        s = self.session.get_timer()
+        if self._actions or self._to_refine():
+            s = min(s, self._now)  # queued actions, or idle work (the protocol's own first)
         return s if t is None else min(s, t)
 
     def _to_refine(self) -> list[tuple[int, PathEstimate]]:
@@ -145,9 +143,7 @@ class Agent:
             if out is not None:
                 self._send.extend(out.send)
                 self._events.extend(out.events)
-                if out.actions:
-                    self._actions.extend(out.actions)
-                    self._actions_due = min(self._actions_due, now)
+                self._actions.extend(out.actions)
             own = self.controller.update(now)
             self._events.extend(self.controller.take_events())
             if own is None:

@@ -709,10 +709,8 @@ class ReplanProtocol:
             return True
         return None
 
-    def _needs_replan(self) -> bool:
-        cheap = self._judged_cheaply()
-        if cheap is not None:
-            return cheap
+    def _judged_by_estimate(self) -> bool:
+        """Whether our AF fault leaves the task undoable, by a path estimate."""
         st = self._own()
         assert st.task is not None
         est = self.estimate(self.member_state().to_uav(self.scenario.params), self.tasks[st.task])
@@ -739,7 +737,8 @@ class ReplanProtocol:
             return
         if self.session is not None and self.session.phase is not Phase.COLLECT:
             return  # a new epoch after the running session ends (`_close` looks again)
-        if not deferred and self._judged_cheaply() is None:
+        cheap = self._judged_cheaply()
+        if cheap is None and not deferred:
             # The path estimate (tens of ms) waits for the next timer call,
             # after what the socket already holds: the vehicle sends its
             # BATTERY_STATUS right after the HEARTBEAT that showed the fault,
@@ -747,7 +746,7 @@ class ReplanProtocol:
             self._judge_at = now
             return
         self._seen = fault
-        needs = self._needs_replan()
+        needs = self._judged_by_estimate() if cheap is None else cheap
         asked = self._asked_with
         estimate = (asked[2].length_m, asked[3]) if asked is not None else None
         self._event(
