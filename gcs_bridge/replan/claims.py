@@ -11,7 +11,10 @@ two claims. Only a claim made while the other was out of hearing (a
 neighbour heard before, silent past the neighbour timeout then, heard
 again now: `Peers.unheard`) is in question: two subsystems of one epoch
 may give one task twice, or leave a task held by several UAVs, by the
-method's own rules (the reference does so too), and that is left alone.
+method's own rules (the reference does so too), and that is left alone;
+so is a task that the very allocation behind our claim gave the other too,
+however long the other's bridge was silent (a loaded machine starves a
+bridge past the neighbour timeout).
 
 - the older claim keeps the task (an initial mission is older than any
   allocation), equal ones the lower id; a UAV at its task's last waypoint
@@ -89,6 +92,11 @@ class Claims:
         if mine.since is None or gap is None or not gap[0] < mine.since < gap[1]:
             return False  # not a claim made out of its hearing (an initial one never loses)
         if b.state.fault is FaultType.NF:
+            return False
+        if mine.alloc is not None and self._peers.gave(mine.alloc, b.state.id) == b.state.task:
+            # The allocation that gave us the task gave it to the other as
+            # well (a task the method gives twice): its silence was a stall,
+            # not a partition in which two allocations were made.
             return False
         if b.reached:
             return True

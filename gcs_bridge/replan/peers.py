@@ -163,6 +163,10 @@ class Peers:
             self.remember(inputs.sid, final)
         return final
 
+    def gave(self, sid: Sid, uav: int) -> int | None:
+        """The task allocation `sid` gave `uav`, if we computed it (else None)."""
+        return self._computed.get(sid, {}).get(uav)
+
     def remember(self, sid: Sid, final: dict[int, int | None]) -> None:
         self._computed[sid] = final
         while len(self._computed) > _COMPUTED_KEPT:

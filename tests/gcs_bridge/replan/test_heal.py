@@ -8,12 +8,21 @@ was dropped by the priority rule in the last allocation that considered it
 
 from __future__ import annotations
 
-from gcs_bridge.events import GraceStarted, OrphanFound, SessionClosed, TaskReleased
+from dataclasses import replace
+
+from gcs_bridge.events import (
+    AllocationAgreed,
+    GraceStarted,
+    OrphanFound,
+    SessionClosed,
+    TaskReleased,
+)
 from gcs_bridge.mesh.core import Transmission
 from gcs_bridge.replan.protocol import ProtocolConfig
 from planners.model import Scenario
 from planners.pipeline import replan
 from planners.scenario import config_path, load_scenario, parse_scenario
+from tests.support.apps import Stalls
 from tests.support.fleet import FAULT_AT, assert_quiet, build_fleet, held, held_twice, stranded
 
 TABLE_11 = {1: 2, 2: None, 3: None, 4: 4, 5: 3, 6: None, 7: 5}
@@ -128,3 +137,41 @@ def test_a_task_the_method_itself_gives_twice_is_left_alone() -> None:
     assert dict(replan(sc).final_task) == {1: None, 2: 1, 3: 1}
     assert held(fleet) == {1: None, 2: 1, 3: 1}
     assert not [e for a in fleet.apps.values() for e in a.events if isinstance(e, TaskReleased)]
+
+
+def one_task_twice() -> Scenario:
+    """U1 crashes; its subsystem (the whole fleet) moves U4 from T2 to T1,
+    which U2 keeps flying: the reference gives T1 twice (found by a search
+    over random four-UAV fields; checked below)."""
+    return parse_scenario({
+        "name": "one_task_twice",
+        "comm_radius_m": 900,
+        "uavs": [{"id": 1, "position_m": [235, 129], "task": 2},
+                 {"id": 2, "position_m": [210, -185], "task": 1},
+                 {"id": 3, "position_m": [130, -12], "task": 2},
+                 {"id": 4, "position_m": [-144, -191], "task": 2}],
+        "tasks": [{"id": 1, "position_m": [302, 919], "priority": "important"},
+                  {"id": 2, "position_m": [411, 862], "priority": "general"}],
+        "faults": [{"uav": 1, "type": "NF", "at_s": 0}],
+    })
+
+
+def test_a_stalled_bridge_that_shares_its_task_by_the_allocation_is_no_rival() -> None:
+    """U2's process stalls for 3 s (past the neighbour timeout) the moment it
+    applied the allocation that gave U4 its task T1 as well, and its vehicle
+    reaches T1 meanwhile. When U4 hears U2 again, at T1's end, the
+    allocation behind U4's claim gave T1 to both: U4 keeps T1 (on a loaded
+    machine, fleet_100's U11 released such a task and went home)."""
+    sc = one_task_twice()
+    assert dict(replan(sc).final_task) == {1: None, 2: 1, 3: 2, 4: 1}
+    calm = build_fleet(sc, fault_at=FAULT_AT)
+    calm.run(until=10.0)
+    agreed = next(e.at for e in calm.apps[2].events if isinstance(e, AllocationAgreed))
+    fleet = build_fleet(sc, fault_at=FAULT_AT, stalls=Stalls({2: [(agreed + 1e-3, 3.0)]}))
+    flies = fleet.apps[2].own  # U2 reaches T1 during its stall
+    fleet.apps[2].own = lambda now: replace(flies(now), reached=now > agreed + 1.0)
+    fleet.run(until=agreed + 3.0 + ProtocolConfig().session_bound_s(0.0))
+    assert 2 in fleet.apps[4].protocol.peers.unheard  # the premise: U4 heard a gap
+    assert held(fleet) == {1: None, 2: 1, 3: 2, 4: 1}
+    assert not [e for a in fleet.apps.values() for e in a.events if isinstance(e, TaskReleased)]
+    assert_quiet(fleet)
