@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import yaml
 
 from gcs_bridge.sitl.real import ENV_ARDUCOPTER, ENV_PX4, binary_from_env
 from gcs_bridge.sitl.runner import closed_loop
@@ -108,20 +109,27 @@ def test_a_weak_battery_sends_the_other_uav_to_its_task(autopilot: str, tmp_path
     assert report["ok"]
 
 
+# Simulated seconds from time 0 (every vehicle armable) to 4.2.2's faults, per
+# autopilot. The scenario's 20 s suit PX4 and the mock, which are cruising by
+# then; ArduCopter (x5) is then still by its launch point, where U3 and U6 are
+# 596-598 m apart, inside R = 600 m: their subsystems merge and U1 is sent to
+# T3 (as plan on that snapshot does). 30 s in, its vehicles are where the
+# others are at 20 s (U3-U6 722 m), and Table 11 follows (docs/closed-loop.md).
+FAULTS_4_2_2_AT_S = {"ardupilot": 30.0, "px4": 20.0}
+
+
 @pytest.mark.parametrize("autopilot", AUTOPILOTS)
 def test_paper_4_2_2_flies_table_11(autopilot: str, tmp_path: Path,
                                     no_leftovers: object) -> None:
+    raw = yaml.safe_load(config_path("paper_4_2_2.yaml").read_text(encoding="utf-8"))
+    for f in raw["faults"]:
+        f["at_s"] = FAULTS_4_2_2_AT_S[autopilot]
+    path = tmp_path / "paper_4_2_2.yaml"
+    path.write_text(yaml.safe_dump(raw, sort_keys=False), encoding="utf-8")
     out = tmp_path / "out"
-    report = _fly(config_path("paper_4_2_2.yaml"), autopilot, out)
+    report = _fly(path, autopilot, out)
     _check_common(report, out, autopilot)
     flown = {int(u): (r["initial_task"], r["final_task"]) for u, r in report["uavs"].items()}
-    if autopilot == "ardupilot":
-        # ArduCopter flies its own way (acceleration, WPNAV speeds): where the
-        # fleet is at the faults, U1's best new task may be T3 rather than
-        # Table 11's T2 (plan on the snapshot agrees, checked above); who exits
-        # and who keeps is the paper's (docs/closed-loop.md, "Real autopilots").
-        assert flown[1] in ((1, 2), (1, 3)), report["uavs"]
-        flown[1] = TABLE_11[1]
     assert flown == TABLE_11, report["uavs"]
     assert all(r["reached"] for r in report["uavs"].values() if r["final_task"] is not None)
     assert report["ok"]
