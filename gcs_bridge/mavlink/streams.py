@@ -179,6 +179,11 @@ class Streams:
             return
         span = now - self._next + self.config.check_s
         self._next = now + self.config.check_s
+        if not self._counts:
+            # Nothing at all came from the vehicle: its link is down (the
+            # watchdog tells it), not its streams; asking into it only
+            # warns of every stream.
+            return
         for msg_id, rate in self.config.rates_hz.items():
             heard = self._last.get(msg_id, self._started)
             if now - heard < max(self.config.check_s, self.config.stale_periods / rate):

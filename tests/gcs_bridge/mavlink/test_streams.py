@@ -73,6 +73,7 @@ def test_home_position_is_requested_when_it_does_not_come() -> None:
     s = Streams(1, config=StreamConfig(rates_hz={M.MAVLINK_MSG_ID_HOME_POSITION: 0.5}))
     s.start(ardupilot=False, now=0.0)
     s.drain()
+    s.receive_message(_from("HEARTBEAT"), 9.0)
     s.handle_timer(10.0)
     out = s.drain()
     assert [m.command for m in out if m.get_type() == "COMMAND_LONG"] == [
@@ -115,3 +116,22 @@ def test_a_restart_asks_everything_afresh() -> None:
     first = intervals(s.drain())
     s.start(ardupilot=False, now=50.0)
     assert intervals(s.drain()) == first
+
+
+def test_a_silent_vehicle_is_not_asked_for_its_streams() -> None:
+    """A vehicle that sends nothing at all (its process killed, its link
+    cut) has lost its link, which the watchdog tells: no stream is asked
+    for again and none is reported missing (a real ArduCopter killed in the
+    closed loop had four streams "missing"). Once it talks again, the
+    missing ones are asked for."""
+    cfg = StreamConfig(check_s=1.0, warn_after=2)
+    s = Streams(1, config=cfg)
+    s.start(ardupilot=True, now=0.0)
+    s.drain()
+    for t in (1.0, 2.0, 3.0, 4.0):
+        s.handle_timer(t)
+        assert s.drain() == []
+    s.receive_message(_from("HEARTBEAT"), 4.5)
+    s.handle_timer(5.0)
+    asked = set(intervals(s.drain()))
+    assert M.MAVLINK_MSG_ID_GLOBAL_POSITION_INT in asked and asked <= set(DEFAULT_RATES)
