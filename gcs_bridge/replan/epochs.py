@@ -266,6 +266,13 @@ class Epochs:
                     task = reqs[c].task if c in reqs else None
                     if task is not None:
                         self._peers.elsewhere[c] = (task, now)
+        if mine.centre == self.uav_id:
+            ours = set(reqs[self.uav_id].circle)
+            s.contested = frozenset(
+                m for sub in subs if sub is not mine for m in sub.members
+                if m in ours and m not in reqs)
+        else:
+            s.contested = frozenset()
         owners = orphan_owners(subs, reqs)
         s.orphans = tuple(sorted(t for t, c in owners.items() if c == mine.centre))
         self._recovery.allocated(t for t, c in owners.items() if c != mine.centre)

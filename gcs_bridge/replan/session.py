@@ -89,6 +89,11 @@ class Session:
     offered: tuple[int, ...] = ()  # member: the tasks our join covers
     elsewhere: set[int] = field(default_factory=set)  # in another centre's roster
     expected: frozenset[int] = frozenset()
+    # centre: UAVs of our circle that our division gives to another centre.
+    # Which of two centres is nearer is judged at positions that differ from
+    # agent to agent (beacons of different ages); the UAV's own choice is the
+    # one that counts, so we wait for its join, to us or to the other.
+    contested: frozenset[int] = frozenset()
     orphans: tuple[int, ...] = ()  # centre: orphan tasks this subsystem allocates
     roster: Roster | None = None
     estimates: dict[int, dict[int, Estimate]] = field(default_factory=dict)

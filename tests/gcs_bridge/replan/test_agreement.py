@@ -18,14 +18,14 @@ import pytest
 from hypothesis import HealthCheck, event, given, settings
 from hypothesis import strategies as st
 
-from gcs_bridge.events import AllocationAgreed, SessionClosed
+from gcs_bridge.events import AllocationAgreed, SessionClosed, SubsystemChosen
 from gcs_bridge.mesh.bus import LinkScript
 from gcs_bridge.mesh.core import Transmission
 from gcs_bridge.replan.agreement import digest_of
 from planners.division import build_topology
 from planners.model import Scenario
 from planners.pipeline import replan
-from planners.scenario import config_path, load_scenario
+from planners.scenario import config_path, load_scenario, parse_scenario
 from tests.support.apps import Stalls
 from tests.support.fleet import FAULT_AT, Fleet, assert_quiet, build_fleet, finals
 
@@ -201,3 +201,51 @@ def test_the_outcome_is_the_references_whatever_the_scheduling(
         check_reference(name, fleet)
     else:
         event("a request heard after an allocation")
+
+
+def two_centres_and_one_between(x0: float) -> Scenario:
+    """U1 and U2 crash 1000 m apart (R = 600 m: they do not merge), each with
+    a neighbour of its own; U3 flies east between them, at x0 at time 0, in
+    both circles. Equal levels and circles: U3 joins the nearer centre."""
+    return parse_scenario({
+        "name": "between", "comm_radius_m": 600,
+        "uavs": [{"id": 1, "position_m": [0, 0], "task": 1},
+                 {"id": 2, "position_m": [1000, 0], "task": 2},
+                 {"id": 3, "position_m": [x0, 50], "task": 3},
+                 {"id": 4, "position_m": [-300, 0], "task": 4},
+                 {"id": 5, "position_m": [1300, 0], "task": 5}],
+        "tasks": [{"id": 1, "position_m": [0, 900], "priority": "urgent"},
+                  {"id": 2, "position_m": [1000, 900], "priority": "urgent"},
+                  {"id": 3, "position_m": [500, 900], "priority": "general"},
+                  {"id": 4, "position_m": [-300, 900], "priority": "general"},
+                  {"id": 5, "position_m": [1300, 900], "priority": "general"}],
+        "faults": [{"uav": 1, "type": "NF", "at_s": 0}, {"uav": 2, "type": "NF", "at_s": 0}],
+    })
+
+
+@pytest.mark.parametrize("x0", [481.0, 482.0, 484.0])
+def test_a_uav_between_two_centres_joins_the_one_its_own_position_makes_nearer(
+    x0: float,
+) -> None:
+    """U3 flies east at 10 m/s and is 2-5 m east of the midpoint when the
+    centres divide, so U2 is the nearer, as the reference has it on the
+    positions of that moment; U2 hears U3's beacons 0.6 s late and places it
+    6 m back, nearer U1, and U3's join reaches it 50 ms after U5's. U2 must
+    not allocate before U3, which chose it, has joined (it did, and left U3
+    in no subsystem at all), and U1 hears U3 join U2."""
+
+    def link(tx: int, rx: int, t: Transmission, now: float) -> float | None:
+        kind = t.envelope.kind
+        if (tx, rx) == (3, 2):
+            return {"beacon": 0.6, "join": 0.05}.get(kind, 0.0)
+        return 0.0
+
+    fleet = build_fleet(two_centres_and_one_between(x0), fault_at=FAULT_AT, link=link,
+                        velocities={3: (10.0, 0.0)})
+    fleet.run(until=30.0)
+    check_sane(fleet)
+    divided = next(e.at for e in fleet.apps[3].events if isinstance(e, SubsystemChosen))
+    ref = reference(two_centres_and_one_between(x0 + 10.0 * divided))
+    assert ref.subsystems == {1: (1, 4), 2: (2, 3, 5)}  # the premise
+    assert formed(fleet) == ref.subsystems
+    assert finals(fleet) == ref.tasks
