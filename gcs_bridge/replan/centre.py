@@ -9,8 +9,8 @@ windows only bound the wait for members that are alive and have not:
    every UAV of its circle that the division gives to another centre has
    joined us or that one (which of two centres is nearer is judged at
    positions that differ from agent to agent; the UAV's own choice is the
-   one that counts), or at most `join_window_s` after it divided. It keeps joins heard before it
-   divided. The roster names the members whose join covered every roster
+   one that counts); or at most `join_window_s` after it divided. It keeps
+   joins heard before it divided. The roster names the members whose join covered every roster
    task (`have`): their estimates are in hand.
 2. INPUTS (resent until acknowledged): once every roster member's
    estimates for this roster are in, on its basis, or it is gone, or at
