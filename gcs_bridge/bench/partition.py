@@ -9,8 +9,9 @@ faults at times inside the partition. After the heal the run goes on for
 `HEAL_BOUND_S` at least, and the check (`check`) wants, at the end:
 
 - every task held by exactly one flying UAV (a living bridge, not exited nor
-  crashed), or dropped by the last allocation that considered it, with its
-  reason;
+  crashed), or by several that one allocation gave it to (the method may give
+  a subsystem's task to two members, as the reference does), or dropped by
+  the last allocation that considered it, with its reason;
 - the last change of a task (an allocation, a new mission, an exit) no later
   than `HEAL_BOUND_S` after the heal;
 - the fault campaign's other invariants (`chaos.check`): no process left, no
@@ -85,6 +86,17 @@ def holders(report: dict[str, Any]) -> dict[int, list[int]]:
     return out
 
 
+def source(report: dict[str, Any], uav: int) -> int | None:
+    """The index of the last allocation that listed `uav` and gave it the
+    task it ends with (None: none did, it flies its initial task)."""
+    final = report["uavs"][str(uav)]["final_task"]
+    for k in range(len(report["allocations"]) - 1, -1, -1):
+        given = report["allocations"][k]["assignment"]
+        if str(uav) in given:
+            return k if given[str(uav)] == final else None
+    return None
+
+
 def check(sc: Scenario, report: dict[str, Any], out: Path, before: set[int]) -> list[str]:
     """Every violation of the partition's invariants and the campaign's others."""
     problems = chaos.check(sc, report, out, before)
@@ -92,7 +104,8 @@ def check(sc: Scenario, report: dict[str, Any], out: Path, before: set[int]) -> 
     dropped = {d["task"]: d["reason"] for d in chaos.last_drops(report)}
     for t in sc.tasks:
         who = held.get(t.id, [])
-        if len(who) > 1:
+        sources = {source(report, u) for u in who}
+        if len(who) > 1 and (len(sources) > 1 or None in sources):
             problems.append(f"T{t.id} held by {len(who)} UAVs: "
                             + ", ".join(f"U{u}" for u in who))
         elif not who and t.id not in dropped:

@@ -66,6 +66,23 @@ def test_a_task_held_twice_or_by_nobody_is_a_violation(tmp_path: Path) -> None:
     assert "T4 held by nobody and not dropped" not in check(r, tmp_path)
 
 
+def test_a_task_one_allocation_gave_to_two_is_held_by_both(tmp_path: Path) -> None:
+    """The method may give a subsystem's task to two members (seed 1560758112
+    of `--partition`: U2's subsystem {U2, U4, U7} gave T4 to U2 and U4, on one
+    side of the wall): no violation. The same two from two allocations, or
+    one from an allocation and one from its initial mission, are."""
+    r = report()
+    r["uavs"]["2"]["final_task"] = 4
+    r["uavs"]["7"]["final_task"] = 5
+    r["allocations"] = [{"tasks": [4, 5], "assignment": {"2": 4, "4": 4, "7": 5},
+                         "dropped": []}]
+    assert check(r, tmp_path) == []
+    r["allocations"].append({"tasks": [4], "assignment": {"4": 4}, "dropped": []})
+    assert "T4 held by 2 UAVs: U2, U4" in check(r, tmp_path)
+    r["allocations"] = [{"tasks": [4, 5], "assignment": {"2": 4, "7": 5}, "dropped": []}]
+    assert "T4 held by 2 UAVs: U2, U4" in check(r, tmp_path)  # U4 by its initial mission
+
+
 def test_a_uav_whose_bridge_is_down_holds_nothing(tmp_path: Path) -> None:
     r = report()
     r["uavs"]["1"]["bridge_down"] = "KILL"
