@@ -17,9 +17,12 @@ autopilot on purpose the test is marked `xfail(strict=True)` with the reason
 (`KNOWN`): a change of the mock that closes the difference turns it into
 XPASS, which strict makes a failure, so whoever closes it removes the entry.
 Timing is compared in simulated seconds with a tolerance of about a second
-plus 0.15 s per unit of speed-up and a quarter of the time: a machine so busy
-that the exchanges lag by more than that makes the timing facets fail (rerun
-on a quieter machine). Refresh the traces with
+plus 0.15 s per unit of speed-up and a quarter of the time; an exchange whose
+timing differs runs once more, alone, and fails only if it differs again (in
+the default run, beside the rest of the suite, ArduPilot's motor-fault
+exchange once armed 6 s late). A machine so busy that even a lone exchange
+lags by more than that makes the timing facets fail (rerun on a quieter
+machine). Refresh the traces with
 `python benchmarks/conformance.py record ...` (tests/data/traces/README.md);
 `python benchmarks/conformance.py compare --against mock --traces
 tests/data/traces` prints every difference.
@@ -105,6 +108,12 @@ def test_mock_conforms(autopilot: str, exchange: str, facet: str) -> None:
     ref = _recorded(autopilot)[exchange]
     cand = mock_traces(autopilot)[exchange]
     diffs = C.compare(ref, cand)[facet]
+    if diffs and facet == "timing":
+        # The exchanges run side by side; a busy machine (the rest of the
+        # suite beside them) can hold one back past the tolerance: that
+        # exchange runs once more alone, and a real difference shows again.
+        again = R.run_mock(autopilot, [exchange], MOCK_SPEEDUP[autopilot])
+        diffs = C.compare(ref, C.parse(again[exchange]))[facet]
     assert not diffs, "\n".join(diffs)
 
 
