@@ -10,8 +10,8 @@ windows only bound the wait for members that are alive and have not:
    joined us or that one (which of two centres is nearer is judged at
    positions that differ from agent to agent; the UAV's own choice is the
    one that counts); or at most `join_window_s` after it divided. It keeps
-   joins heard before it divided. The roster names the members whose join covered every roster
-   task (`have`): their estimates are in hand.
+   joins heard before it divided. The roster names the members whose join
+   covered every roster task (`have`): their estimates are in hand.
 2. INPUTS (resent until acknowledged): once every roster member's
    estimates for this roster are in, on its basis, or it is gone, or at
    most `estimate_window_s` after the roster. A member that joins while the
@@ -101,7 +101,7 @@ class Centre:
         first of them counts as silent."""
         waiting: set[int]
         if s.phase is Phase.GATHER:
-            waiting = set(s.expected | s.contested) - self.answered(s)
+            waiting = set(s.awaited) - self.answered(s)
         elif s.phase is Phase.ESTIMATE and s.roster is not None:
             waiting = set(s.roster.members) - set(s.estimates)
         else:
@@ -126,8 +126,7 @@ class Centre:
             # (a tie our beacon table broke the other way): stop waiting for
             # it. On another, it lacks requests, or we do: exchange them. (A
             # join to a centre that is down is an old one, in flight.)
-            ours = (d.origin in s.expected | s.contested
-                    or (s.roster is not None and d.origin in s.roster.members))
+            ours = d.origin in s.awaited or (s.roster is not None and d.origin in s.roster.members)
             if ours and j.sid[0] not in p.peers.down:
                 if j.basis == s.basis:
                     s.elsewhere.add(d.origin)

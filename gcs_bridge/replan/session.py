@@ -120,3 +120,8 @@ class Session:
     replied: set[tuple[int, Basis, Basis]] = field(default_factory=set)
     asked_at: float = 0.0  # when we sent what we wait an answer to (round trips)
     wake: float = math.inf  # centre: when a member it waits for counts as silent
+
+    @property
+    def awaited(self) -> frozenset[int]:
+        """centre: every UAV whose join it waits for (expected or contested)."""
+        return self.expected | self.contested

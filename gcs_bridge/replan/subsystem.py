@@ -77,8 +77,7 @@ class SubsystemProtocol:
             # request we divided on: one that missed ours joins, one that
             # lacks others divides again. They are in our circle, so one hop
             # reaches them and nobody needs to relay it.
-            missing = tuple(sorted((s.expected | s.contested) - self.centre.answered(s)
-                                   - s.elsewhere))
+            missing = tuple(sorted(s.awaited - self.centre.answered(s) - s.elsewhere))
             if missing:
                 p.out.send(RequestSync.all_of(s, missing), relay=False)
         elif s.phase is Phase.JOINED:
